@@ -1,0 +1,1 @@
+//! Batched active-vision episodes: views, labels, Hungarian matching, rewards, success rate, datasets.

@@ -1,0 +1,1 @@
+//! Python bindings of circumspect (the `circumspect._core` extension module).

@@ -1,0 +1,1 @@
+//! Headless RGB-D and instance-mask rendering of circumspect scenes with wgpu.

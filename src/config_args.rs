@@ -1,0 +1,141 @@
+//! The `SceneConfig` fields as command-line flags, shared by every subcommand.
+
+use anyhow::{bail, Context, Result};
+use circumspect_scene::{Colour, SceneConfig, Setup, Shape};
+
+/// Scene generator and camera flags. Each flag is a `SceneConfig` field; unset flags keep
+/// the value of `--config` (if given) or the default.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ConfigArgs {
+    /// JSON file with a SceneConfig object; flags given on the command line override it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
+    /// Scene setup: plain (objects in a disk) or occluder (a grey box at the centre).
+    #[arg(long, value_name = "plain|occluder")]
+    pub setup: Option<String>,
+    /// Fewest objects per scene (inclusive) [default: 3].
+    #[arg(long, alias = "min_objects", value_name = "N")]
+    pub min_objects: Option<usize>,
+    /// Most objects per scene (inclusive) [default: 6].
+    #[arg(long, alias = "max_objects", value_name = "N")]
+    pub max_objects: Option<usize>,
+    /// Probability of stacking an object on a cube or cylinder [default: 0.35].
+    #[arg(long, alias = "stack_prob", value_name = "P")]
+    pub stack_prob: Option<f32>,
+    /// Radius of the object area, metres [default: 0.6].
+    #[arg(long, alias = "area_radius_m", value_name = "M")]
+    pub area_radius_m: Option<f32>,
+    /// Relative size jitter j: sizes uniform in object_size_m × [1-j, 1+j] [default: 0].
+    #[arg(long, alias = "size_jitter", value_name = "J")]
+    pub size_jitter: Option<f32>,
+    /// Characteristic object size, metres [default: 0.16].
+    #[arg(long, alias = "object_size_m", value_name = "M")]
+    pub object_size_m: Option<f32>,
+    /// Comma-separated shapes that may appear [default: all six].
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    pub shapes: Option<Vec<String>>,
+    /// Comma-separated colours that may appear [default: all eight].
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    pub colours: Option<Vec<String>>,
+    /// Views per camera ring [default: 36].
+    #[arg(long, alias = "n_views", value_name = "N")]
+    pub n_views: Option<usize>,
+    /// Horizontal radius of the camera ring, metres [default: 1.6].
+    #[arg(long, alias = "ring_radius_m", value_name = "M")]
+    pub ring_radius_m: Option<f32>,
+    /// Height of the camera ring, metres [default: 1.0].
+    #[arg(long, alias = "ring_height_m", value_name = "M")]
+    pub ring_height_m: Option<f32>,
+    /// Comma-separated ring elevations in degrees (several rings) [default: one ring].
+    #[arg(
+        long,
+        alias = "elevations_deg",
+        value_name = "LIST",
+        value_delimiter = ',',
+        allow_hyphen_values = true
+    )]
+    pub elevations_deg: Option<Vec<f32>>,
+    /// Vertical field of view, degrees [default: 45].
+    #[arg(long, alias = "fov_y_deg", value_name = "DEG")]
+    pub fov_y_deg: Option<f32>,
+    /// Image size: N (square) or WxH [default: 128].
+    #[arg(long, value_name = "N|WxH")]
+    pub resolution: Option<String>,
+}
+
+fn parse_resolution(text: &str) -> Result<[u32; 2]> {
+    let parse = |s: &str| -> Result<u32> {
+        s.trim()
+            .parse::<u32>()
+            .with_context(|| format!("--resolution: `{text}` is not N or WxH"))
+    };
+    match text.split_once(['x', 'X']) {
+        Some((w, h)) => Ok([parse(w)?, parse(h)?]),
+        None => {
+            let n = parse(text)?;
+            Ok([n, n])
+        }
+    }
+}
+
+impl ConfigArgs {
+    /// The validated config these flags describe.
+    pub fn to_config(&self) -> Result<SceneConfig> {
+        let mut config = match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("--config: cannot read {}", path.display()))?;
+                serde_json::from_str::<SceneConfig>(&text).with_context(|| {
+                    format!(
+                        "--config: {} is not a SceneConfig JSON object",
+                        path.display()
+                    )
+                })?
+            }
+            None => SceneConfig::default(),
+        };
+        if let Some(setup) = &self.setup {
+            config.setup = Setup::from_name(setup)
+                .with_context(|| format!("--setup: unknown setup `{setup}` (plain or occluder)"))?;
+        }
+        macro_rules! set {
+            ($($field:ident),*) => { $( if let Some(v) = self.$field.clone() { config.$field = v; } )* };
+        }
+        set!(
+            min_objects,
+            max_objects,
+            stack_prob,
+            area_radius_m,
+            size_jitter,
+            object_size_m,
+            n_views,
+            ring_radius_m,
+            ring_height_m,
+            elevations_deg,
+            fov_y_deg
+        );
+        if let Some(shapes) = &self.shapes {
+            config.shapes = shapes
+                .iter()
+                .map(|s| {
+                    Shape::from_name(s).with_context(|| format!("--shapes: unknown shape `{s}`"))
+                })
+                .collect::<Result<_>>()?;
+        }
+        if let Some(colours) = &self.colours {
+            config.colours = colours
+                .iter()
+                .map(|c| {
+                    Colour::from_name(c).with_context(|| format!("--colours: unknown colour `{c}`"))
+                })
+                .collect::<Result<_>>()?;
+        }
+        if let Some(resolution) = &self.resolution {
+            config.resolution = parse_resolution(resolution)?;
+        }
+        if let Err(e) = config.validate() {
+            bail!("{e}");
+        }
+        Ok(config)
+    }
+}

@@ -1,0 +1,5 @@
+//! Integration tests of circumspect, in one test binary to save link time.
+
+mod episode;
+mod render;
+mod scene;
