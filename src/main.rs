@@ -21,12 +21,28 @@ struct Cli {
 enum Command {
     /// Print one scene's ground truth, cameras and labels as JSON.
     Scene(scene_cmd::SceneArgs),
+    /// Render every view of one scene to contact sheets: color.png, depth.png, mask.png.
+    Render(render_cmd::RenderArgs),
+    /// Print the graphics adapter, backend, driver, and the circumspect and wgpu versions.
+    Info(render_cmd::InfoArgs),
+}
+
+/// Print a line to stdout; a closed pipe (`| head`) is not an error.
+pub(crate) fn print_stdout(text: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Scene(args) => scene_cmd::run(args),
+        Command::Render(args) => render_cmd::run(args),
+        Command::Info(args) => render_cmd::run_info(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
