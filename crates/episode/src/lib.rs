@@ -1,1 +1,18 @@
 //! Batched active-vision episodes: views, labels, Hungarian matching, rewards, success rate, datasets.
+
+pub use assignment::{
+    linear_sum_assignment, linear_sum_assignment_batch, linear_sum_assignment_batch_with,
+    linear_sum_assignment_with, Assignment, BatchAssignment, CostScalar, LsapSolver, Objective,
+    Parallelism,
+};
+pub use error::EpisodeError;
+pub use returns::{mc_returns, rewards};
+pub use success::{
+    match_counts, match_counts_batch, success_rate, success_rate_batch, MatchCounts, ObjectGuess,
+    DEFAULT_TOLERANCE_M,
+};
+
+mod assignment;
+mod error;
+mod returns;
+mod success;

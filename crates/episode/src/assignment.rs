@@ -1,0 +1,1156 @@
+//! Rectangular linear sum assignment (Hungarian matching), for one cost matrix or a batch.
+//!
+//! The solver is the shortest-augmenting-path method of Jonker and Volgenant in the form
+//! Crouse (2016, "On implementing 2D rectangular assignment algorithms") gives it, which is
+//! what SciPy's `linear_sum_assignment` runs (`rectangular_lsap.cpp`). It was chosen over the
+//! classic O(n⁴) Hungarian method and over auction algorithms because it is O(n³) worst case,
+//! exact (no ε-scaling), handles rectangular matrices and forbidden (+inf) entries natively,
+//! and reproduces SciPy's tie-breaking, so a constant matrix yields the identity assignment.
+//!
+//! Conventions follow SciPy: a `rows × cols` row-major matrix yields `min(rows, cols)` pairs
+//! with row indices strictly ascending; a tall matrix is transposed internally. Costs are
+//! widened to f64 before solving. When minimising, +inf forbids a pair and −inf is an error;
+//! when maximising, the roles swap (SciPy negates the matrix and applies the same rule). NaN
+//! is always an error, and a matrix with no complete assignment avoiding forbidden entries is
+//! [`EpisodeError::Infeasible`].
+//!
+//! This module does not build cost matrices (the success rate builds position distances)
+//! and does not solve sparse or min-cost-flow problems.
+
+use rayon::prelude::*;
+
+use crate::EpisodeError;
+
+/// Marks an unassigned row or column in the solver's index arrays.
+const NONE: usize = usize::MAX;
+
+/// Work units (`rows · cols · min(rows, cols)` summed over a batch) below which
+/// [`Parallelism::Auto`] stays on the calling thread: spreading less than this over rayon's
+/// pool costs more in wake-ups than it saves (about forty 10×10 matrices).
+const PARALLEL_MIN_WORK: usize = 1 << 15;
+
+/// Work units per rayon task, so each task amortises its scratch allocation and scheduling.
+const TASK_WORK: usize = 1 << 14;
+
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for f64 {}
+}
+
+/// Element type of a cost matrix: `f32` or `f64`. Sealed; costs are widened to f64 to solve.
+pub trait CostScalar: Copy + Send + Sync + sealed::Sealed {
+    /// The value as f64 (exact for both implementors).
+    fn to_f64(self) -> f64;
+}
+
+impl CostScalar for f32 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        f64::from(self)
+    }
+}
+
+impl CostScalar for f64 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+/// Whether the assignment minimises or maximises the summed cost.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Objective {
+    /// Smallest total cost; +inf entries are forbidden pairs.
+    #[default]
+    Minimize,
+    /// Largest total cost; −inf entries are forbidden pairs.
+    Maximize,
+}
+
+/// How a batched solve uses threads.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Parallelism {
+    /// Use rayon's pool only when the batch holds enough work to pay for it.
+    #[default]
+    Auto,
+    /// Solve every matrix on the calling thread.
+    Sequential,
+    /// Always split the batch over rayon's pool.
+    Parallel,
+}
+
+/// An optimal assignment of one matrix: pair `k` matches row `rows[k]` with column `cols[k]`.
+///
+/// Holds `min(rows, cols)` pairs with `rows` strictly ascending, as SciPy returns them.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Hash)]
+pub struct Assignment {
+    /// Row index of each pair, strictly ascending.
+    pub rows: Vec<usize>,
+    /// Column index of each pair; all distinct.
+    pub cols: Vec<usize>,
+}
+
+impl Assignment {
+    /// Number of matched pairs.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Whether no pair is matched (the matrix had zero rows or zero columns).
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+
+    /// The `(row, col)` pairs in ascending row order.
+    pub fn pairs(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.rows.iter().copied().zip(self.cols.iter().copied())
+    }
+
+    /// Sum of `costs[row, col]` over the pairs, in f64, for the row-major `rows × cols`
+    /// matrix `costs`.
+    ///
+    /// # Errors
+    /// [`EpisodeError::Shape`] if `costs` is not `rows · cols` long or the pairs do not fit
+    /// the matrix.
+    pub fn total_cost<T: CostScalar>(
+        &self,
+        costs: &[T],
+        rows: usize,
+        cols: usize,
+    ) -> Result<f64, EpisodeError> {
+        check_matrix_len(costs.len(), 1, rows, cols)?;
+        pair_cost_sum(&self.rows, &self.cols, costs, rows, cols)
+    }
+}
+
+/// Optimal assignments of a batch of equally shaped matrices, stored flat.
+///
+/// Matrix `b`'s pairs are `rows()[b·k .. (b+1)·k]` and `cols()[b·k .. (b+1)·k]` with
+/// `k = pairs_per_matrix()`: the `[batch, k]` layout numpy bindings want.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Hash)]
+pub struct BatchAssignment {
+    batch: usize,
+    pairs_per_matrix: usize,
+    rows: Vec<usize>,
+    cols: Vec<usize>,
+}
+
+impl BatchAssignment {
+    /// Number of matrices.
+    #[must_use]
+    pub fn batch(&self) -> usize {
+        self.batch
+    }
+
+    /// Pairs per matrix, `min(rows, cols)`.
+    #[must_use]
+    pub fn pairs_per_matrix(&self) -> usize {
+        self.pairs_per_matrix
+    }
+
+    /// Row indices, `[batch, pairs_per_matrix]` row-major; ascending within each matrix.
+    #[must_use]
+    pub fn rows(&self) -> &[usize] {
+        &self.rows
+    }
+
+    /// Column indices, `[batch, pairs_per_matrix]` row-major.
+    #[must_use]
+    pub fn cols(&self) -> &[usize] {
+        &self.cols
+    }
+
+    /// Row and column indices of matrix `b`, or `None` if `b >= batch()`.
+    #[must_use]
+    pub fn get(&self, b: usize) -> Option<(&[usize], &[usize])> {
+        if b >= self.batch {
+            return None;
+        }
+        let k = self.pairs_per_matrix;
+        Some((
+            &self.rows[b * k..(b + 1) * k],
+            &self.cols[b * k..(b + 1) * k],
+        ))
+    }
+
+    /// One [`Assignment`] per matrix (allocates two vectors per matrix).
+    #[must_use]
+    pub fn to_assignments(&self) -> Vec<Assignment> {
+        (0..self.batch)
+            .filter_map(|b| self.get(b))
+            .map(|(rows, cols)| Assignment {
+                rows: rows.to_vec(),
+                cols: cols.to_vec(),
+            })
+            .collect()
+    }
+
+    /// The flat `(rows, cols)` index vectors, `[batch, pairs_per_matrix]` each.
+    #[must_use]
+    pub fn into_parts(self) -> (Vec<usize>, Vec<usize>) {
+        (self.rows, self.cols)
+    }
+
+    /// Total cost of each matrix's assignment, in f64, for the `[batch, rows, cols]`
+    /// row-major `costs` the assignment was solved on.
+    ///
+    /// # Errors
+    /// [`EpisodeError::Shape`] if `costs` does not match `batch() × rows × cols` or the
+    /// pairs do not fit the matrices.
+    pub fn total_costs<T: CostScalar>(
+        &self,
+        costs: &[T],
+        rows: usize,
+        cols: usize,
+    ) -> Result<Vec<f64>, EpisodeError> {
+        let per_matrix = check_matrix_len(costs.len(), self.batch, rows, cols)?;
+        (0..self.batch)
+            .map(|b| {
+                let (r, c) = self.get(b).unwrap_or((&[], &[]));
+                pair_cost_sum(
+                    r,
+                    c,
+                    &costs[b * per_matrix..(b + 1) * per_matrix],
+                    rows,
+                    cols,
+                )
+            })
+            .collect()
+    }
+}
+
+/// Minimum-cost assignment of the row-major `rows × cols` matrix `costs`, like
+/// `scipy.optimize.linear_sum_assignment(costs)`.
+///
+/// Returns `min(rows, cols)` pairs with ascending rows; an empty assignment when either
+/// dimension is zero.
+///
+/// # Errors
+/// - [`EpisodeError::Shape`] if `costs.len() != rows · cols`;
+/// - [`EpisodeError::InvalidCost`] for a NaN or −inf entry (the first in row-major order);
+/// - [`EpisodeError::Infeasible`] if every complete assignment uses a +inf entry.
+///
+/// # Example
+/// ```
+/// use circumspect_episode::linear_sum_assignment;
+/// let costs = [4.0_f64, 1.0, 3.0, 2.0, 0.0, 5.0, 3.0, 2.0, 2.0];
+/// let a = linear_sum_assignment(&costs, 3, 3)?;
+/// assert_eq!(a.rows, [0, 1, 2]);
+/// assert_eq!(a.cols, [1, 0, 2]);
+/// assert_eq!(a.total_cost(&costs, 3, 3)?, 5.0);
+/// # Ok::<(), circumspect_episode::EpisodeError>(())
+/// ```
+pub fn linear_sum_assignment<T: CostScalar>(
+    costs: &[T],
+    rows: usize,
+    cols: usize,
+) -> Result<Assignment, EpisodeError> {
+    LsapSolver::new().solve(costs, rows, cols, Objective::Minimize)
+}
+
+/// [`linear_sum_assignment`] with a chosen [`Objective`]; `Objective::Maximize` matches
+/// SciPy's `maximize=True` (−inf forbidden, +inf an error).
+///
+/// # Errors
+/// As [`linear_sum_assignment`], with the infinities' roles swapped when maximising.
+pub fn linear_sum_assignment_with<T: CostScalar>(
+    costs: &[T],
+    rows: usize,
+    cols: usize,
+    objective: Objective,
+) -> Result<Assignment, EpisodeError> {
+    LsapSolver::new().solve(costs, rows, cols, objective)
+}
+
+/// Minimum-cost assignments of `batch` row-major `rows × cols` matrices laid out
+/// `[batch, rows, cols]` in `costs`, solved in parallel over rayon's pool when the batch is
+/// large enough ([`Parallelism::Auto`]).
+///
+/// # Errors
+/// [`EpisodeError::Shape`] if `costs.len() != batch · rows · cols`; otherwise the error of
+/// the lowest-indexed failing matrix, as [`linear_sum_assignment`] describes, with its
+/// `matrix` field set.
+pub fn linear_sum_assignment_batch<T: CostScalar>(
+    costs: &[T],
+    batch: usize,
+    rows: usize,
+    cols: usize,
+) -> Result<Vec<Assignment>, EpisodeError> {
+    linear_sum_assignment_batch_with(
+        costs,
+        batch,
+        rows,
+        cols,
+        Objective::Minimize,
+        Parallelism::Auto,
+    )
+    .map(|solved| solved.to_assignments())
+}
+
+/// Batched assignment with a chosen [`Objective`] and [`Parallelism`], returning the flat
+/// [`BatchAssignment`]: no allocation per matrix, so this is the fast path.
+///
+/// Each rayon task reuses one [`LsapSolver`]'s scratch buffers over its share of the batch.
+/// Errors are deterministic: whichever thread fails first, the lowest failing matrix index is
+/// reported.
+///
+/// # Errors
+/// As [`linear_sum_assignment_batch`].
+pub fn linear_sum_assignment_batch_with<T: CostScalar>(
+    costs: &[T],
+    batch: usize,
+    rows: usize,
+    cols: usize,
+    objective: Objective,
+    parallelism: Parallelism,
+) -> Result<BatchAssignment, EpisodeError> {
+    let per_matrix = check_matrix_len(costs.len(), batch, rows, cols)?;
+    let k = rows.min(cols);
+    let mut out_rows = vec![0_usize; batch * k];
+    let mut out_cols = vec![0_usize; batch * k];
+    if k > 0 {
+        let work_per_matrix = per_matrix * k;
+        let parallel = match parallelism {
+            Parallelism::Sequential => false,
+            Parallelism::Parallel => true,
+            Parallelism::Auto => {
+                rayon::current_num_threads() > 1
+                    && batch.saturating_mul(work_per_matrix) >= PARALLEL_MIN_WORK
+            }
+        };
+        let sequential = |out_rows: &mut [usize], out_cols: &mut [usize]| {
+            let mut solver = LsapSolver::new();
+            costs
+                .chunks_exact(per_matrix)
+                .zip(out_rows.chunks_exact_mut(k))
+                .zip(out_cols.chunks_exact_mut(k))
+                .enumerate()
+                .try_for_each(|(b, ((c, r), cc))| {
+                    solver.solve_matrix(b, c, rows, cols, objective, r, cc)
+                })
+        };
+        if parallel {
+            let grain = (TASK_WORK / work_per_matrix).max(1);
+            let outcome = costs
+                .par_chunks_exact(per_matrix)
+                .zip(out_rows.par_chunks_exact_mut(k))
+                .zip(out_cols.par_chunks_exact_mut(k))
+                .enumerate()
+                .with_min_len(grain)
+                .try_for_each_init(LsapSolver::new, |solver, (b, ((c, r), cc))| {
+                    solver.solve_matrix(b, c, rows, cols, objective, r, cc)
+                });
+            if outcome.is_err() {
+                // Rayon reports whichever failure it met first; redo the batch in order so
+                // the caller always sees the lowest failing matrix.
+                sequential(&mut out_rows, &mut out_cols)?;
+            }
+        } else {
+            sequential(&mut out_rows, &mut out_cols)?;
+        }
+    }
+    Ok(BatchAssignment {
+        batch,
+        pairs_per_matrix: k,
+        rows: out_rows,
+        cols: out_cols,
+    })
+}
+
+/// A reusable solver: keeps its scratch buffers between calls, so solving many matrices of
+/// similar size allocates only on the first call (and [`LsapSolver::solve_into`] not at all
+/// after that).
+///
+/// # Example
+/// ```
+/// use circumspect_episode::{LsapSolver, Objective};
+/// let mut solver = LsapSolver::new();
+/// let (mut rows, mut cols) = ([0_usize; 2], [0_usize; 2]);
+/// for costs in [[1.0_f32, 2.0, 2.0, 1.0], [5.0, 1.0, 1.0, 5.0]] {
+///     solver.solve_into(&costs, 2, 2, Objective::Minimize, &mut rows, &mut cols)?;
+///     assert_eq!(rows, [0, 1]);
+/// }
+/// assert_eq!(cols, [1, 0]);
+/// # Ok::<(), circumspect_episode::EpisodeError>(())
+/// ```
+#[derive(Clone, Debug, Default)]
+pub struct LsapSolver {
+    /// Working matrix, `n_rows × n_cols` with `n_rows <= n_cols` (transposed and/or negated).
+    cost: Vec<f64>,
+    /// Row duals.
+    u: Vec<f64>,
+    /// Column duals.
+    v: Vec<f64>,
+    /// Tentative shortest-path cost to each column in the current Dijkstra sweep.
+    shortest: Vec<f64>,
+    /// Predecessor row of each column on the shortest-path tree.
+    path: Vec<usize>,
+    /// Column matched to each row, or `NONE`.
+    col4row: Vec<usize>,
+    /// Row matched to each column, or `NONE`.
+    row4col: Vec<usize>,
+    /// Columns not yet scanned in this sweep first, scanned ones after `num_remaining`.
+    remaining: Vec<usize>,
+    /// For transposed problems: caller's row → caller's column, to emit rows in order.
+    col_for_caller_row: Vec<usize>,
+}
+
+impl LsapSolver {
+    /// A solver with empty scratch buffers; they grow on first use.
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Solve one row-major `rows × cols` matrix; see [`linear_sum_assignment_with`].
+    ///
+    /// # Errors
+    /// As [`linear_sum_assignment_with`].
+    pub fn solve<T: CostScalar>(
+        &mut self,
+        costs: &[T],
+        rows: usize,
+        cols: usize,
+        objective: Objective,
+    ) -> Result<Assignment, EpisodeError> {
+        check_matrix_len(costs.len(), 1, rows, cols)?;
+        let k = rows.min(cols);
+        let mut assignment = Assignment {
+            rows: vec![0; k],
+            cols: vec![0; k],
+        };
+        if k > 0 {
+            self.solve_matrix(
+                0,
+                costs,
+                rows,
+                cols,
+                objective,
+                &mut assignment.rows,
+                &mut assignment.cols,
+            )?;
+        }
+        Ok(assignment)
+    }
+
+    /// Solve one matrix into caller-provided index buffers of length `min(rows, cols)`,
+    /// without allocating once the scratch buffers have grown to the matrix size.
+    ///
+    /// # Errors
+    /// [`EpisodeError::Shape`] if `costs` or an output buffer has the wrong length; otherwise
+    /// as [`linear_sum_assignment_with`]. On error the output buffers hold unspecified values.
+    pub fn solve_into<T: CostScalar>(
+        &mut self,
+        costs: &[T],
+        rows: usize,
+        cols: usize,
+        objective: Objective,
+        out_rows: &mut [usize],
+        out_cols: &mut [usize],
+    ) -> Result<(), EpisodeError> {
+        check_matrix_len(costs.len(), 1, rows, cols)?;
+        let k = rows.min(cols);
+        for (what, len) in [("out_rows", out_rows.len()), ("out_cols", out_cols.len())] {
+            if len != k {
+                return Err(EpisodeError::Shape {
+                    what,
+                    expected: format!("min(rows, cols) = {k} entries"),
+                    got: format!("{len} entries"),
+                });
+            }
+        }
+        if k == 0 {
+            return Ok(());
+        }
+        self.solve_matrix(0, costs, rows, cols, objective, out_rows, out_cols)
+    }
+
+    /// Core solve. Preconditions (checked by every caller): `costs.len() == rows · cols`,
+    /// both dimensions non-zero, output buffers `min(rows, cols)` long.
+    #[allow(clippy::too_many_arguments)] // private: matrix index plus shape plus two outputs
+    fn solve_matrix<T: CostScalar>(
+        &mut self,
+        matrix: usize,
+        costs: &[T],
+        rows: usize,
+        cols: usize,
+        objective: Objective,
+        out_rows: &mut [usize],
+        out_cols: &mut [usize],
+    ) -> Result<(), EpisodeError> {
+        let transpose = cols < rows;
+        let (n_rows, n_cols) = if transpose {
+            (cols, rows)
+        } else {
+            (rows, cols)
+        };
+        self.load(matrix, costs, rows, cols, objective, transpose)?;
+        self.reset(n_rows, n_cols);
+        if !shortest_augmenting_paths(
+            n_rows,
+            n_cols,
+            &self.cost,
+            &mut self.u,
+            &mut self.v,
+            &mut self.shortest,
+            &mut self.path,
+            &mut self.col4row,
+            &mut self.row4col,
+            &mut self.remaining,
+        ) {
+            return Err(EpisodeError::Infeasible { matrix });
+        }
+        if transpose {
+            // Working row = caller's column; emit pairs sorted by the caller's row.
+            self.col_for_caller_row.clear();
+            self.col_for_caller_row.resize(rows, NONE);
+            for (caller_col, &caller_row) in self.col4row.iter().enumerate() {
+                self.col_for_caller_row[caller_row] = caller_col;
+            }
+            let matched = self
+                .col_for_caller_row
+                .iter()
+                .enumerate()
+                .filter(|&(_, &c)| c != NONE);
+            for ((out_r, out_c), (caller_row, &caller_col)) in
+                out_rows.iter_mut().zip(out_cols.iter_mut()).zip(matched)
+            {
+                *out_r = caller_row;
+                *out_c = caller_col;
+            }
+        } else {
+            for (row, ((out_r, out_c), &col)) in out_rows
+                .iter_mut()
+                .zip(out_cols.iter_mut())
+                .zip(&self.col4row)
+                .enumerate()
+            {
+                *out_r = row;
+                *out_c = col;
+            }
+        }
+        Ok(())
+    }
+
+    /// Copy `costs` into the f64 working matrix (transposed so rows ≤ cols, negated when
+    /// maximising) and reject NaN and the non-forbidding infinity.
+    fn load<T: CostScalar>(
+        &mut self,
+        matrix: usize,
+        costs: &[T],
+        rows: usize,
+        cols: usize,
+        objective: Objective,
+        transpose: bool,
+    ) -> Result<(), EpisodeError> {
+        let sign = match objective {
+            Objective::Minimize => 1.0,
+            Objective::Maximize => -1.0,
+        };
+        self.cost.clear();
+        self.cost.resize(costs.len(), 0.0);
+        // Valid entries satisfy `x > -inf` after the sign flip; NaN and −inf do not.
+        let mut all_valid = true;
+        if transpose {
+            for (r, row) in costs.chunks_exact(cols).enumerate() {
+                for (c, &x) in row.iter().enumerate() {
+                    let x = sign * x.to_f64();
+                    all_valid &= x > f64::NEG_INFINITY;
+                    self.cost[c * rows + r] = x;
+                }
+            }
+        } else {
+            for (dst, &x) in self.cost.iter_mut().zip(costs) {
+                let x = sign * x.to_f64();
+                all_valid &= x > f64::NEG_INFINITY;
+                *dst = x;
+            }
+        }
+        if all_valid {
+            return Ok(());
+        }
+        let bad = costs
+            .iter()
+            .position(|&x| {
+                let x = sign * x.to_f64();
+                x.is_nan() || (x.is_infinite() && x < 0.0)
+            })
+            .unwrap_or(0);
+        Err(EpisodeError::InvalidCost {
+            matrix,
+            row: bad / cols,
+            col: bad % cols,
+            value: costs.get(bad).map_or(f64::NAN, |&x| x.to_f64()),
+        })
+    }
+
+    /// Size the scratch buffers for an `n_rows × n_cols` working matrix and clear the state.
+    fn reset(&mut self, n_rows: usize, n_cols: usize) {
+        for (buf, len) in [(&mut self.u, n_rows), (&mut self.v, n_cols)] {
+            buf.clear();
+            buf.resize(len, 0.0);
+        }
+        self.shortest.clear();
+        self.shortest.resize(n_cols, f64::INFINITY);
+        for (buf, len) in [
+            (&mut self.path, n_cols),
+            (&mut self.col4row, n_rows),
+            (&mut self.row4col, n_cols),
+            (&mut self.remaining, n_cols),
+        ] {
+            buf.clear();
+            buf.resize(len, NONE);
+        }
+    }
+}
+
+/// Crouse's Algorithm 1 (as in SciPy's `rectangular_lsap.cpp`) on an `n_rows × n_cols`
+/// working matrix with `n_rows <= n_cols`: for each row in turn, a Dijkstra sweep over
+/// reduced costs finds the shortest augmenting path to a free column; the duals are updated
+/// and the matching is flipped along the path. Returns `false` if some row can reach no free
+/// column through finite entries (the problem is infeasible).
+///
+/// SciPy's bookkeeping is kept, with two changes that do not alter results: scanned columns
+/// are swapped behind `num_remaining` instead of overwritten (the unscanned order is
+/// identical), which makes the scanned set a slice and removes the `SR`/`SC` flag arrays;
+/// and the row duals are updated through `row4col` of the scanned columns, which are exactly
+/// the rows SciPy flags in `SR`.
+#[allow(clippy::too_many_arguments)] // private: split borrows of the solver's scratch
+#[allow(clippy::float_cmp)] // exact tie test, as in SciPy, picks a free column among equals
+fn shortest_augmenting_paths(
+    n_rows: usize,
+    n_cols: usize,
+    cost: &[f64],
+    u: &mut [f64],
+    v: &mut [f64],
+    shortest: &mut [f64],
+    path: &mut [usize],
+    col4row: &mut [usize],
+    row4col: &mut [usize],
+    remaining: &mut [usize],
+) -> bool {
+    for cur_row in 0..n_rows {
+        // Reverse order makes a constant matrix come out as the identity (SciPy #11602).
+        for (it, slot) in remaining.iter_mut().enumerate() {
+            *slot = n_cols - 1 - it;
+        }
+        shortest.fill(f64::INFINITY);
+        let mut num_remaining = n_cols;
+        let mut min_val = 0.0_f64;
+        let mut i = cur_row;
+        let sink = loop {
+            let row_costs = &cost[i * n_cols..(i + 1) * n_cols];
+            let u_i = u[i];
+            let mut lowest = f64::INFINITY;
+            let mut index = 0;
+            for (it, &j) in remaining[..num_remaining].iter().enumerate() {
+                let reduced = min_val + row_costs[j] - u_i - v[j];
+                if reduced < shortest[j] {
+                    path[j] = i;
+                    shortest[j] = reduced;
+                }
+                // Among equal costs prefer a free column: ends the sweep sooner, which
+                // matters for small-integer matrices full of ties.
+                let s = shortest[j];
+                if s < lowest || (s == lowest && row4col[j] == NONE) {
+                    lowest = s;
+                    index = it;
+                }
+            }
+            min_val = lowest;
+            if min_val == f64::INFINITY {
+                return false;
+            }
+            let j = remaining[index];
+            num_remaining -= 1;
+            remaining.swap(index, num_remaining);
+            if row4col[j] == NONE {
+                break j;
+            }
+            i = row4col[j];
+        };
+
+        // Dual update over the scanned columns and the rows matched to them.
+        u[cur_row] += min_val;
+        for &j in &remaining[num_remaining..] {
+            let delta = min_val - shortest[j];
+            v[j] -= delta;
+            if j != sink {
+                u[row4col[j]] += delta;
+            }
+        }
+
+        // Flip the matching along the path from the sink back to `cur_row`.
+        let mut j = sink;
+        loop {
+            let i = path[j];
+            row4col[j] = i;
+            std::mem::swap(&mut col4row[i], &mut j);
+            if i == cur_row {
+                break;
+            }
+        }
+    }
+    true
+}
+
+/// Check that `len == batch · rows · cols` (without overflow); return `rows · cols`.
+fn check_matrix_len(
+    len: usize,
+    batch: usize,
+    rows: usize,
+    cols: usize,
+) -> Result<usize, EpisodeError> {
+    let per_matrix = rows.checked_mul(cols);
+    match per_matrix.and_then(|m| m.checked_mul(batch)) {
+        Some(expected) if expected == len => Ok(per_matrix.unwrap_or(0)),
+        _ => Err(EpisodeError::Shape {
+            what: "costs",
+            expected: format!("[batch {batch}, rows {rows}, cols {cols}] row-major"),
+            got: format!("{len} elements"),
+        }),
+    }
+}
+
+/// Sum `costs[r, c]` over the pairs of one matrix, rejecting pairs outside it.
+fn pair_cost_sum<T: CostScalar>(
+    pair_rows: &[usize],
+    pair_cols: &[usize],
+    costs: &[T],
+    rows: usize,
+    cols: usize,
+) -> Result<f64, EpisodeError> {
+    if pair_rows.len() != pair_cols.len() {
+        return Err(EpisodeError::Shape {
+            what: "assignment cols",
+            expected: format!("{} entries, one per row index", pair_rows.len()),
+            got: format!("{} entries", pair_cols.len()),
+        });
+    }
+    let mut total = 0.0;
+    for (&r, &c) in pair_rows.iter().zip(pair_cols) {
+        if r >= rows || c >= cols {
+            return Err(EpisodeError::Shape {
+                what: "assignment pair",
+                expected: format!("row < {rows}, col < {cols}"),
+                got: format!("({r}, {c})"),
+            });
+        }
+        total += costs[r * cols + c].to_f64();
+    }
+    Ok(total)
+}
+
+#[cfg(test)]
+#[allow(clippy::float_cmp)] // integer-valued costs: totals are exact
+mod tests {
+    use super::*;
+
+    /// `SplitMix64`: tiny, deterministic, good enough to draw test matrices.
+    struct SplitMix64(u64);
+
+    impl SplitMix64 {
+        fn next_u64(&mut self) -> u64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        }
+
+        /// Uniform in [0, 1).
+        fn unit(&mut self) -> f64 {
+            (self.next_u64() >> 11) as f64 / (1_u64 << 53) as f64
+        }
+
+        /// Uniform integer in 0..n.
+        fn below(&mut self, n: u64) -> u64 {
+            self.next_u64() % n
+        }
+    }
+
+    /// Exhaustive optimum over every injection of the shorter side into the longer one;
+    /// `f64::INFINITY` when every complete assignment uses an infinite entry.
+    fn brute_force_min(costs: &[f64], rows: usize, cols: usize) -> f64 {
+        fn recurse(
+            at: &dyn Fn(usize, usize) -> f64,
+            depth: usize,
+            short: usize,
+            long: usize,
+            used: u32,
+            partial: f64,
+            best: &mut f64,
+        ) {
+            if depth == short {
+                *best = best.min(partial);
+                return;
+            }
+            for j in 0..long {
+                if used & (1 << j) == 0 {
+                    let c = at(depth, j);
+                    if c < f64::INFINITY {
+                        recurse(
+                            at,
+                            depth + 1,
+                            short,
+                            long,
+                            used | (1 << j),
+                            partial + c,
+                            best,
+                        );
+                    }
+                }
+            }
+        }
+        let mut best = f64::INFINITY;
+        if rows <= cols {
+            let at = |i: usize, j: usize| costs[i * cols + j];
+            recurse(&at, 0, rows, cols, 0, 0.0, &mut best);
+        } else {
+            let at = |i: usize, j: usize| costs[j * cols + i];
+            recurse(&at, 0, cols, rows, 0, 0.0, &mut best);
+        }
+        best
+    }
+
+    /// Assert `a` is a valid SciPy-shaped assignment of a `rows × cols` matrix using only
+    /// finite entries, and return its total cost.
+    fn checked_total(a: &Assignment, costs: &[f64], rows: usize, cols: usize) -> f64 {
+        let k = rows.min(cols);
+        assert_eq!(a.rows.len(), k);
+        assert_eq!(a.cols.len(), k);
+        assert!(
+            a.rows.windows(2).all(|w| w[0] < w[1]),
+            "rows not ascending: {a:?}"
+        );
+        assert!(a.rows.iter().all(|&r| r < rows));
+        assert!(a.cols.iter().all(|&c| c < cols));
+        let mut seen = vec![false; cols];
+        for &c in &a.cols {
+            assert!(!seen[c], "column {c} used twice: {a:?}");
+            seen[c] = true;
+        }
+        if rows > cols {
+            // Tall: every column is matched.
+            assert!(seen.iter().all(|&s| s));
+        } else {
+            assert_eq!(a.rows, (0..rows).collect::<Vec<_>>());
+        }
+        let total = a.total_cost(costs, rows, cols).unwrap();
+        assert!(total.is_finite(), "used a forbidden entry: {a:?}");
+        total
+    }
+
+    #[derive(Clone, Copy, Debug)]
+    enum Kind {
+        /// Continuous uniform costs in [0, 10).
+        Uniform,
+        /// Integers 0..3: many ties and many optimal assignments.
+        SmallIntegers,
+        /// Integers 0..5 with about a third of entries +inf (often infeasible).
+        Forbidden,
+        /// Signed costs in [-50, 50), a few of them +inf.
+        SignedSparseInf,
+        /// Integers 0..4 with half the entries +inf: feasibility is a coin toss.
+        DenseForbidden,
+    }
+
+    fn random_matrix(rng: &mut SplitMix64, kind: Kind, len: usize) -> Vec<f64> {
+        (0..len)
+            .map(|_| match kind {
+                Kind::Uniform => 10.0 * rng.unit(),
+                Kind::SmallIntegers => rng.below(3) as f64,
+                Kind::Forbidden => {
+                    if rng.below(3) == 0 {
+                        f64::INFINITY
+                    } else {
+                        rng.below(5) as f64
+                    }
+                }
+                Kind::DenseForbidden => {
+                    if rng.below(2) == 0 {
+                        f64::INFINITY
+                    } else {
+                        rng.below(4) as f64
+                    }
+                }
+                Kind::SignedSparseInf => {
+                    if rng.below(10) == 0 {
+                        f64::INFINITY
+                    } else {
+                        100.0 * rng.unit() - 50.0
+                    }
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn matches_brute_force_on_every_shape_up_to_7x7() {
+        let mut rng = SplitMix64(0x5eed_0001);
+        let mut solver = LsapSolver::new();
+        let (mut solved, mut infeasible) = (0_usize, 0_usize);
+        for rows in 1..=7 {
+            for cols in 1..=7 {
+                for kind in [
+                    Kind::Uniform,
+                    Kind::SmallIntegers,
+                    Kind::Forbidden,
+                    Kind::SignedSparseInf,
+                    Kind::DenseForbidden,
+                ] {
+                    for _ in 0..50 {
+                        let costs = random_matrix(&mut rng, kind, rows * cols);
+                        let best = brute_force_min(&costs, rows, cols);
+                        let got = solver.solve(&costs, rows, cols, Objective::Minimize);
+                        if best == f64::INFINITY {
+                            assert!(
+                                matches!(got, Err(EpisodeError::Infeasible { matrix: 0 })),
+                                "{rows}x{cols} {kind:?} should be infeasible: {costs:?} -> {got:?}"
+                            );
+                            infeasible += 1;
+                            continue;
+                        }
+                        let a = got.unwrap_or_else(|e| {
+                            panic!("{rows}x{cols} {kind:?} {costs:?}: {e}");
+                        });
+                        let total = checked_total(&a, &costs, rows, cols);
+                        assert!(
+                            (total - best).abs() <= 1e-9 * (1.0 + best.abs()),
+                            "{rows}x{cols} {kind:?}: got {total}, optimum {best}; {costs:?} {a:?}"
+                        );
+                        solved += 1;
+                    }
+                }
+            }
+        }
+        // The generator must exercise both outcomes heavily.
+        assert!(solved > 9000, "{solved}");
+        assert!(infeasible > 300, "{infeasible}");
+    }
+
+    #[test]
+    fn maximize_matches_brute_force_on_negated_costs() {
+        let mut rng = SplitMix64(0x5eed_0002);
+        for rows in 1..=6 {
+            for cols in 1..=6 {
+                for _ in 0..30 {
+                    let mut costs = random_matrix(&mut rng, Kind::Forbidden, rows * cols);
+                    // Forbidden when maximising is -inf.
+                    for x in &mut costs {
+                        if x.is_infinite() {
+                            *x = f64::NEG_INFINITY;
+                        }
+                    }
+                    let negated: Vec<f64> = costs.iter().map(|x| -x).collect();
+                    let best = -brute_force_min(&negated, rows, cols);
+                    let got = linear_sum_assignment_with(&costs, rows, cols, Objective::Maximize);
+                    if best == f64::NEG_INFINITY {
+                        assert!(matches!(got, Err(EpisodeError::Infeasible { .. })));
+                        continue;
+                    }
+                    let a = got.unwrap();
+                    let total = checked_total(&a, &negated, rows, cols);
+                    assert_eq!(-total, best);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn scipy_documentation_example() {
+        let costs = [4.0_f64, 1.0, 3.0, 2.0, 0.0, 5.0, 3.0, 2.0, 2.0];
+        let a = linear_sum_assignment(&costs, 3, 3).unwrap();
+        assert_eq!(a.rows, [0, 1, 2]);
+        assert_eq!(a.cols, [1, 0, 2]);
+        assert_eq!(a.total_cost(&costs, 3, 3).unwrap(), 5.0);
+    }
+
+    #[test]
+    fn constant_matrix_gives_identity_like_scipy() {
+        for (rows, cols) in [(4, 4), (3, 5), (5, 3)] {
+            let a = linear_sum_assignment(&vec![1.0_f32; rows * cols], rows, cols).unwrap();
+            let k = rows.min(cols);
+            assert_eq!(a.rows, (0..k).collect::<Vec<_>>());
+            assert_eq!(a.cols, (0..k).collect::<Vec<_>>());
+        }
+    }
+
+    #[test]
+    fn tall_matrix_returns_sorted_caller_rows() {
+        // 4 rows × 2 cols; optimum picks row 3 for col 0 and row 1 for col 1.
+        let costs = [9.0_f32, 9.0, 9.0, 1.0, 9.0, 9.0, 1.0, 9.0];
+        let a = linear_sum_assignment(&costs, 4, 2).unwrap();
+        assert_eq!(a.rows, [1, 3]);
+        assert_eq!(a.cols, [1, 0]);
+        assert_eq!(a.total_cost(&costs, 4, 2).unwrap(), 2.0);
+    }
+
+    #[test]
+    fn f32_and_f64_agree() {
+        let mut rng = SplitMix64(0x5eed_0003);
+        for _ in 0..200 {
+            let costs64: Vec<f64> = (0..35).map(|_| f64::from(rng.unit() as f32)).collect();
+            let costs32: Vec<f32> = costs64.iter().map(|&x| x as f32).collect();
+            let a64 = linear_sum_assignment(&costs64, 5, 7).unwrap();
+            let a32 = linear_sum_assignment(&costs32, 5, 7).unwrap();
+            assert_eq!(a64, a32);
+        }
+    }
+
+    #[test]
+    fn nan_and_wrong_infinity_are_errors_naming_the_entry() {
+        let mut costs = vec![1.0_f64; 12];
+        costs[7] = f64::NAN; // row 1, col 3 of 3×4
+        for (rows, cols, row, col) in [(3, 4, 1, 3), (4, 3, 2, 1)] {
+            let err = linear_sum_assignment(&costs, rows, cols).unwrap_err();
+            assert!(
+                matches!(err, EpisodeError::InvalidCost { matrix: 0, row: r, col: c, value }
+                    if r == row && c == col && value.is_nan()),
+                "{err:?}"
+            );
+        }
+        costs[7] = f64::NEG_INFINITY;
+        let err = linear_sum_assignment(&costs, 3, 4).unwrap_err();
+        assert!(matches!(
+            err,
+            EpisodeError::InvalidCost { row: 1, col: 3, .. }
+        ));
+        // Maximising: -inf is forbidden (fine here), +inf is the error.
+        assert!(linear_sum_assignment_with(&costs, 3, 4, Objective::Maximize).is_ok());
+        costs[7] = f64::INFINITY;
+        let err = linear_sum_assignment_with(&costs, 3, 4, Objective::Maximize).unwrap_err();
+        assert!(matches!(
+            err,
+            EpisodeError::InvalidCost { row: 1, col: 3, .. }
+        ));
+        // NaN in f32 too.
+        let err = linear_sum_assignment(&[0.0_f32, f32::NAN], 1, 2).unwrap_err();
+        assert!(matches!(
+            err,
+            EpisodeError::InvalidCost { row: 0, col: 1, .. }
+        ));
+    }
+
+    #[test]
+    fn empty_and_misshapen_inputs() {
+        let empty: [f64; 0] = [];
+        for (rows, cols) in [(0, 0), (0, 5), (5, 0)] {
+            let a = linear_sum_assignment(&empty, rows, cols).unwrap();
+            assert!(a.is_empty());
+        }
+        assert!(matches!(
+            linear_sum_assignment(&[1.0_f64; 5], 2, 3),
+            Err(EpisodeError::Shape { what: "costs", .. })
+        ));
+        assert!(matches!(
+            linear_sum_assignment(&empty, usize::MAX, 2),
+            Err(EpisodeError::Shape { .. })
+        ));
+        let b = linear_sum_assignment_batch(&empty, 3, 0, 4).unwrap();
+        assert_eq!(b.len(), 3);
+        assert!(b.iter().all(Assignment::is_empty));
+        let mut solver = LsapSolver::new();
+        let mut short = [0_usize; 1];
+        let mut ok = [0_usize; 2];
+        assert!(matches!(
+            solver.solve_into(
+                &[1.0_f64; 4],
+                2,
+                2,
+                Objective::Minimize,
+                &mut short,
+                &mut ok
+            ),
+            Err(EpisodeError::Shape {
+                what: "out_rows",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn batch_matches_single_solves_in_every_parallelism_mode() {
+        let mut rng = SplitMix64(0x5eed_0004);
+        let (batch, rows, cols) = (300, 6, 9);
+        let costs: Vec<f32> = (0..batch * rows * cols)
+            .map(|_| rng.below(20) as f32)
+            .collect();
+        let singles: Vec<Assignment> = costs
+            .chunks_exact(rows * cols)
+            .map(|m| linear_sum_assignment(m, rows, cols).unwrap())
+            .collect();
+        assert_eq!(
+            linear_sum_assignment_batch(&costs, batch, rows, cols).unwrap(),
+            singles
+        );
+        for parallelism in [
+            Parallelism::Auto,
+            Parallelism::Sequential,
+            Parallelism::Parallel,
+        ] {
+            let flat = linear_sum_assignment_batch_with(
+                &costs,
+                batch,
+                rows,
+                cols,
+                Objective::Minimize,
+                parallelism,
+            )
+            .unwrap();
+            assert_eq!(flat.batch(), batch);
+            assert_eq!(flat.pairs_per_matrix(), rows);
+            assert_eq!(flat.to_assignments(), singles);
+            let totals = flat.total_costs(&costs, rows, cols).unwrap();
+            for ((t, a), m) in totals
+                .iter()
+                .zip(&singles)
+                .zip(costs.chunks_exact(rows * cols))
+            {
+                assert_eq!(*t, a.total_cost(m, rows, cols).unwrap());
+            }
+        }
+    }
+
+    #[test]
+    fn batch_reports_lowest_failing_matrix() {
+        let (batch, rows, cols) = (2000, 3, 3);
+        let mut costs = vec![1.0_f64; batch * rows * cols];
+        // Matrix 1500: NaN; matrix 700: a whole row forbidden (infeasible).
+        costs[1500 * 9 + 4] = f64::NAN;
+        for x in &mut costs[700 * 9 + 3..700 * 9 + 6] {
+            *x = f64::INFINITY;
+        }
+        for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
+            let err = linear_sum_assignment_batch_with(
+                &costs,
+                batch,
+                rows,
+                cols,
+                Objective::Minimize,
+                parallelism,
+            )
+            .unwrap_err();
+            assert!(
+                matches!(err, EpisodeError::Infeasible { matrix: 700 }),
+                "{err:?}"
+            );
+        }
+        for x in &mut costs[700 * 9 + 3..700 * 9 + 6] {
+            *x = 1.0;
+        }
+        let err = linear_sum_assignment_batch(&costs, batch, rows, cols).unwrap_err();
+        assert!(matches!(
+            err,
+            EpisodeError::InvalidCost {
+                matrix: 1500,
+                row: 1,
+                col: 1,
+                ..
+            }
+        ));
+    }
+}
