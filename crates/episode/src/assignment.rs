@@ -1,11 +1,20 @@
 //! Rectangular linear sum assignment (Hungarian matching), for one cost matrix or a batch.
 //!
-//! The solver is the shortest-augmenting-path method of Jonker and Volgenant in the form
-//! Crouse (2016, "On implementing 2D rectangular assignment algorithms") gives it, which is
-//! what SciPy's `linear_sum_assignment` runs (`rectangular_lsap.cpp`). It was chosen over the
-//! classic O(n⁴) Hungarian method and over auction algorithms because it is O(n³) worst case,
-//! exact (no ε-scaling), handles rectangular matrices and forbidden (+inf) entries natively,
-//! and reproduces SciPy's tie-breaking, so a constant matrix yields the identity assignment.
+//! The solver is the shortest-augmenting-path method of Jonker and Volgenant (1987) in the
+//! form Crouse (2016, "On implementing 2D rectangular assignment algorithms") gives it, which
+//! is what SciPy's `linear_sum_assignment` runs (`rectangular_lsap.cpp`). It was chosen over
+//! the classic O(n⁴) Hungarian method and over auction algorithms because it is O(n³) worst
+//! case, exact (no ε-scaling), and handles rectangular matrices and forbidden (+inf) entries
+//! natively.
+//!
+//! Square matrices without forbidden entries first get Jonker and Volgenant's own
+//! initialisation (column reduction, reduction transfer, two rounds of augmenting row
+//! reduction), which on random dense matrices leaves almost no row for the Dijkstra sweeps
+//! and roughly halves the time. Rectangular matrices and matrices with forbidden entries go
+//! straight to the sweeps, exactly as SciPy does (column reduction would break the
+//! optimality conditions of the rectangular problem, and inf − inf is NaN). The total cost
+//! always equals SciPy's; when several assignments are optimal (ties), the pairs may differ
+//! from SciPy's on the initialised path and match its choice on the other.
 //!
 //! Conventions follow SciPy: a `rows × cols` row-major matrix yields `min(rows, cols)` pairs
 //! with row indices strictly ascending; a tall matrix is transposed internally. Costs are
@@ -396,6 +405,10 @@ pub struct LsapSolver {
     remaining: Vec<usize>,
     /// For transposed problems: caller's row → caller's column, to emit rows in order.
     col_for_caller_row: Vec<usize>,
+    /// Rows left unmatched by the initialisation, to be added by Dijkstra sweeps.
+    free_rows: Vec<usize>,
+    /// Rows that column reduction matched to exactly one column (reduction transfer).
+    unique: Vec<bool>,
 }
 
 impl LsapSolver {
@@ -487,10 +500,25 @@ impl LsapSolver {
         } else {
             (rows, cols)
         };
-        self.load(matrix, costs, rows, cols, objective, transpose)?;
+        let all_finite = self.load(matrix, costs, rows, cols, objective, transpose)?;
         self.reset(n_rows, n_cols);
+        self.free_rows.clear();
+        if n_rows == n_cols && all_finite {
+            jv_initialise(
+                n_rows,
+                &self.cost,
+                &mut self.u,
+                &mut self.v,
+                &mut self.col4row,
+                &mut self.row4col,
+                &mut self.free_rows,
+                &mut self.unique,
+            );
+        } else {
+            self.free_rows.extend(0..n_rows);
+        }
         if !shortest_augmenting_paths(
-            n_rows,
+            &self.free_rows,
             n_cols,
             &self.cost,
             &mut self.u,
@@ -536,7 +564,8 @@ impl LsapSolver {
     }
 
     /// Copy `costs` into the f64 working matrix (transposed so rows ≤ cols, negated when
-    /// maximising) and reject NaN and the non-forbidding infinity.
+    /// maximising) and reject NaN and the non-forbidding infinity. Returns whether every
+    /// entry is finite (no forbidden pair).
     fn load<T: CostScalar>(
         &mut self,
         matrix: usize,
@@ -545,7 +574,7 @@ impl LsapSolver {
         cols: usize,
         objective: Objective,
         transpose: bool,
-    ) -> Result<(), EpisodeError> {
+    ) -> Result<bool, EpisodeError> {
         let sign = match objective {
             Objective::Minimize => 1.0,
             Objective::Maximize => -1.0,
@@ -554,11 +583,13 @@ impl LsapSolver {
         self.cost.resize(costs.len(), 0.0);
         // Valid entries satisfy `x > -inf` after the sign flip; NaN and −inf do not.
         let mut all_valid = true;
+        let mut all_finite = true;
         if transpose {
             for (r, row) in costs.chunks_exact(cols).enumerate() {
                 for (c, &x) in row.iter().enumerate() {
                     let x = sign * x.to_f64();
                     all_valid &= x > f64::NEG_INFINITY;
+                    all_finite &= x < f64::INFINITY;
                     self.cost[c * rows + r] = x;
                 }
             }
@@ -566,11 +597,12 @@ impl LsapSolver {
             for (dst, &x) in self.cost.iter_mut().zip(costs) {
                 let x = sign * x.to_f64();
                 all_valid &= x > f64::NEG_INFINITY;
+                all_finite &= x < f64::INFINITY;
                 *dst = x;
             }
         }
         if all_valid {
-            return Ok(());
+            return Ok(all_finite);
         }
         let bad = costs
             .iter()
@@ -604,14 +636,21 @@ impl LsapSolver {
             buf.clear();
             buf.resize(len, NONE);
         }
+        self.unique.clear();
+        self.unique.resize(n_rows, true);
     }
 }
 
-/// Crouse's Algorithm 1 (as in SciPy's `rectangular_lsap.cpp`) on an `n_rows × n_cols`
-/// working matrix with `n_rows <= n_cols`: for each row in turn, a Dijkstra sweep over
-/// reduced costs finds the shortest augmenting path to a free column; the duals are updated
-/// and the matching is flipped along the path. Returns `false` if some row can reach no free
-/// column through finite entries (the problem is infeasible).
+/// Crouse's Algorithm 1 (as in SciPy's `rectangular_lsap.cpp`) on a working matrix with
+/// `n_cols` columns and no more rows than columns: for each row of `rows_to_add` in turn, a
+/// Dijkstra sweep over reduced costs finds the shortest augmenting path to a free column;
+/// the duals are updated and the matching is flipped along the path. Returns `false` if
+/// some row can reach no free column through finite entries (the problem is infeasible).
+///
+/// Any start works whose duals are feasible (`cost − u − v >= 0` everywhere, `= 0` on
+/// matched pairs); SciPy starts from zero duals and an empty matching, and so does this
+/// crate except after [`jv_initialise`]. For a rectangular problem the zero start matters:
+/// it keeps `v = 0` on columns left unmatched, which makes the result optimal.
 ///
 /// SciPy's bookkeeping is kept, with two changes that do not alter results: scanned columns
 /// are swapped behind `num_remaining` instead of overwritten (the unscanned order is
@@ -621,7 +660,7 @@ impl LsapSolver {
 #[allow(clippy::too_many_arguments)] // private: split borrows of the solver's scratch
 #[allow(clippy::float_cmp)] // exact tie test, as in SciPy, picks a free column among equals
 fn shortest_augmenting_paths(
-    n_rows: usize,
+    rows_to_add: &[usize],
     n_cols: usize,
     cost: &[f64],
     u: &mut [f64],
@@ -632,7 +671,7 @@ fn shortest_augmenting_paths(
     row4col: &mut [usize],
     remaining: &mut [usize],
 ) -> bool {
-    for cur_row in 0..n_rows {
+    for &cur_row in rows_to_add {
         // Reverse order makes a constant matrix come out as the identity (SciPy #11602).
         for (it, slot) in remaining.iter_mut().enumerate() {
             *slot = n_cols - 1 - it;
@@ -695,6 +734,161 @@ fn shortest_augmenting_paths(
         }
     }
     true
+}
+
+/// Jonker and Volgenant's initialisation of a square `n × n` working matrix whose entries
+/// are all finite: column reduction, reduction transfer, and two rounds of augmenting row
+/// reduction (their 1987 paper; the `lap` package's `_ccrrt_dense` and `_carr_dense`).
+///
+/// Leaves column duals `v`, a partial matching in which every matched row's column
+/// minimises `cost[i, ·] − v` over that row, the row duals `u` that make those pairs tight
+/// (`u = 0` for unmatched rows, whose `cost − v` stays non-negative because `v` only falls
+/// below the column minima), and the unmatched rows in `free_rows`. Those are exactly the
+/// feasible-dual preconditions of [`shortest_augmenting_paths`].
+#[allow(clippy::too_many_arguments)] // private: split borrows of the solver's scratch
+fn jv_initialise(
+    n: usize,
+    cost: &[f64],
+    u: &mut [f64],
+    v: &mut [f64],
+    col4row: &mut [usize],
+    row4col: &mut [usize],
+    free_rows: &mut Vec<usize>,
+    unique: &mut [bool],
+) {
+    // Column reduction: v_j = min_i cost[i, j]; each column's argmin row claims it, the
+    // highest column winning when one row is the argmin of several.
+    v.fill(f64::INFINITY);
+    for (i, row) in cost.chunks_exact(n).enumerate() {
+        for ((v_j, row_j), &c) in v.iter_mut().zip(row4col.iter_mut()).zip(row) {
+            if c < *v_j {
+                *v_j = c;
+                *row_j = i;
+            }
+        }
+    }
+    for j in (0..n).rev() {
+        let i = row4col[j];
+        if col4row[i] == NONE {
+            col4row[i] = j;
+        } else {
+            unique[i] = false;
+            row4col[j] = NONE;
+        }
+    }
+
+    // Reduction transfer: a row that claimed a single column moves its slack to it.
+    free_rows.clear();
+    for i in 0..n {
+        let j = col4row[i];
+        if j == NONE {
+            free_rows.push(i);
+        } else if unique[i] {
+            let second = cost[i * n..(i + 1) * n]
+                .iter()
+                .zip(v.iter())
+                .enumerate()
+                .filter(|&(j2, _)| j2 != j)
+                .map(|(_, (&c, &v_j2))| c - v_j2)
+                .fold(f64::INFINITY, f64::min);
+            if second < f64::INFINITY {
+                v[j] -= second;
+            }
+        }
+    }
+
+    // Augmenting row reduction: a free row takes its cheapest column, lowering that
+    // column's dual to its second-cheapest reduced cost, and evicts the previous owner.
+    for _ in 0..2 {
+        let n_free = free_rows.len();
+        let mut current = 0;
+        let mut new_free = 0;
+        let mut reductions = 0;
+        while current < n_free {
+            reductions += 1;
+            let free_i = free_rows[current];
+            current += 1;
+            let row = &cost[free_i * n..(free_i + 1) * n];
+            let (v1, j1_first, v2, j2) = two_cheapest(row, v);
+            let mut j1 = j1_first;
+            // n >= 2 with finite entries keeps v2 finite; guard the n = 1 corner anyway.
+            if j2 == NONE {
+                free_rows[new_free] = free_i;
+                new_free += 1;
+                continue;
+            }
+            let mut i0 = row4col[j1];
+            let v1_new = v[j1] - (v2 - v1);
+            let v1_lowers = v1_new < v[j1];
+            if reductions < current * n {
+                if v1_lowers {
+                    v[j1] = v1_new;
+                } else if i0 != NONE {
+                    j1 = j2;
+                    i0 = row4col[j2];
+                }
+                if i0 != NONE {
+                    if v1_lowers {
+                        current -= 1;
+                        free_rows[current] = i0;
+                    } else {
+                        free_rows[new_free] = i0;
+                        new_free += 1;
+                    }
+                }
+            } else if i0 != NONE {
+                free_rows[new_free] = i0;
+                new_free += 1;
+            }
+            col4row[free_i] = j1;
+            row4col[j1] = free_i;
+            if i0 != NONE {
+                col4row[i0] = NONE;
+            }
+        }
+        free_rows.truncate(new_free);
+    }
+
+    for (i, u_i) in u.iter_mut().enumerate() {
+        let j = col4row[i];
+        *u_i = if j == NONE {
+            0.0
+        } else {
+            cost[i * n + j] - v[j]
+        };
+    }
+}
+
+/// Cheapest `(v1, j1)` and second-cheapest `(v2, j2)` reduced cost `row[j] − v[j]` of one
+/// row (`j2 = NONE` for a one-column row), lowest index first among equals. Selected without
+/// data-dependent branches: on random costs those mispredict and dominate the run time.
+fn two_cheapest(row: &[f64], v: &[f64]) -> (f64, usize, f64, usize) {
+    let (mut v1, mut j1) = (row[0] - v[0], 0);
+    let (mut v2, mut j2) = (f64::INFINITY, NONE);
+    for (j, (&c_j, &v_j)) in row.iter().zip(v).enumerate().skip(1) {
+        let c = c_j - v_j;
+        let below_first = c < v1;
+        let below_second = c < v2;
+        let next_v2 = if below_first {
+            v1
+        } else if below_second {
+            c
+        } else {
+            v2
+        };
+        let next_j2 = if below_first {
+            j1
+        } else if below_second {
+            j
+        } else {
+            j2
+        };
+        v1 = if below_first { c } else { v1 };
+        j1 = if below_first { j } else { j1 };
+        v2 = next_v2;
+        j2 = next_j2;
+    }
+    (v1, j1, v2, j2)
 }
 
 /// Check that `len == batch · rows · cols` (without overflow); return `rows · cols`.
@@ -970,12 +1164,49 @@ mod tests {
     }
 
     #[test]
-    fn constant_matrix_gives_identity_like_scipy() {
-        for (rows, cols) in [(4, 4), (3, 5), (5, 3)] {
+    fn constant_matrix() {
+        // Rectangular (and forbidden-entry) matrices take SciPy's path: identity, as SciPy.
+        for (rows, cols) in [(3, 5), (5, 3)] {
             let a = linear_sum_assignment(&vec![1.0_f32; rows * cols], rows, cols).unwrap();
             let k = rows.min(cols);
             assert_eq!(a.rows, (0..k).collect::<Vec<_>>());
             assert_eq!(a.cols, (0..k).collect::<Vec<_>>());
+        }
+        // Square finite matrices are initialised; any permutation is optimal.
+        let costs = vec![1.0_f64; 16];
+        let a = linear_sum_assignment(&costs, 4, 4).unwrap();
+        assert_eq!(checked_total(&a, &costs, 4, 4), 4.0);
+    }
+
+    #[test]
+    fn square_matrices_larger_than_brute_force_agree_across_both_paths() {
+        // The initialised path (finite square) against the sweep-only path, forced by one
+        // extra column of prohibitive cost that no optimum uses.
+        let mut rng = SplitMix64(0x5eed_0005);
+        for n in [8, 10, 16, 30] {
+            for integer in [false, true] {
+                for _ in 0..50 {
+                    let square: Vec<f64> = (0..n * n)
+                        .map(|_| {
+                            if integer {
+                                rng.below(4) as f64
+                            } else {
+                                rng.unit()
+                            }
+                        })
+                        .collect();
+                    let mut padded = Vec::with_capacity(n * (n + 1));
+                    for row in square.chunks_exact(n) {
+                        padded.extend_from_slice(row);
+                        padded.push(1e6);
+                    }
+                    let a = linear_sum_assignment(&square, n, n).unwrap();
+                    let b = linear_sum_assignment(&padded, n, n + 1).unwrap();
+                    let ta = checked_total(&a, &square, n, n);
+                    let tb = checked_total(&b, &padded, n, n + 1);
+                    assert!((ta - tb).abs() <= 1e-9, "n {n}: {ta} vs {tb}");
+                }
+            }
         }
     }
 
