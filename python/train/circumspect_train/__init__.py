@@ -1,0 +1,11 @@
+"""PyTorch training and evaluation of circumspect's active scene-understanding agent.
+
+``model`` (the CNN-LSTM and its heads), ``streams`` (losses per question stream and δ),
+``rl`` (ε-greedy and Q targets), ``train``, ``evaluate``, ``plots`` and ``demo`` each hold
+one step of the method; ``envs`` builds the environment and ``checkpoint`` saves and loads.
+"""
+
+from circumspect_train.checkpoint import CheckpointError
+
+__all__ = ["CheckpointError"]
+__version__ = "0.1.0"

@@ -1,0 +1,86 @@
+"""Checkpoints: model, optimizer, ε, counters, RNG states and the run's arguments, in one file.
+
+Writes are atomic (temporary file, then ``os.replace``), so an interrupted run leaves the
+previous checkpoint intact. A checkpoint that does not fit the model raises
+:class:`CheckpointError` naming the first mismatching key, before any weight is touched.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from circumspect_train.model import ModelConfig, config_from_dict, config_to_dict
+
+FORMAT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable, or does not fit the model it is loaded into."""
+
+
+def save(
+    path: Path, model: nn.Module, config: ModelConfig, optimizer: torch.optim.Optimizer | None, state: dict[str, Any]
+) -> None:
+    """Write ``model`` (+ its config), ``optimizer`` and the run ``state`` to ``path`` atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format_version": FORMAT_VERSION,
+        "model_config": config_to_dict(config),
+        "model": model.state_dict(),
+        "optimizer": None if optimizer is None else optimizer.state_dict(),
+        "state": state,
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def load(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save`."""
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as exc:  # torch raises many types for a corrupt file
+        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from exc
+    if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path} is not a circumspect_train checkpoint (format {FORMAT_VERSION})")
+    return payload
+
+
+def model_config_of(payload: dict[str, Any]) -> ModelConfig:
+    """The :class:`ModelConfig` a checkpoint was trained with."""
+    return config_from_dict(payload["model_config"])
+
+
+def load_model_state(model: nn.Module, payload: dict[str, Any], path: Path) -> None:
+    """Load the checkpoint's weights into ``model``; :class:`CheckpointError` if they do not fit."""
+    expected = model.state_dict()
+    given: dict[str, torch.Tensor] = payload["model"]
+    for key in expected:
+        if key not in given:
+            raise CheckpointError(f"checkpoint {path} does not fit the model: key {key!r} is missing")
+        if tuple(given[key].shape) != tuple(expected[key].shape):
+            raise CheckpointError(
+                f"checkpoint {path} does not fit the model: key {key!r} has shape "
+                f"{tuple(given[key].shape)}, the model expects {tuple(expected[key].shape)}"
+            )
+    for key in given:
+        if key not in expected:
+            raise CheckpointError(f"checkpoint {path} does not fit the model: unexpected key {key!r}")
+    model.load_state_dict(given)
+
+
+def load_optimizer_state(optimizer: torch.optim.Optimizer, payload: dict[str, Any], path: Path) -> None:
+    """Load the checkpoint's optimizer state; :class:`CheckpointError` if it has none or it does not fit."""
+    if payload.get("optimizer") is None:
+        raise CheckpointError(f"checkpoint {path} holds no optimizer state to resume from")
+    try:
+        optimizer.load_state_dict(payload["optimizer"])
+    except (ValueError, KeyError) as exc:
+        raise CheckpointError(f"checkpoint {path}: optimizer state does not fit: {exc}") from exc

@@ -1,0 +1,65 @@
+"""Building the batched environment, and turning its observations into network input.
+
+Scene disjointness. A ``BatchEnv`` draws the scenes of a ``reset`` from its generator seed
+(scene *i* of a seed is a pure function of (config, seed, i)). Training reseeds every batch
+with :func:`scene_seed`, which is unique per (run seed, update, rank), so two ranks of a
+``torchrun`` job, or two updates of one rank, never see the same (seed, index) key, and a
+resumed run sees exactly the scenes it would have seen without the interruption. Every rank
+uses the same scene config, hence the same scene distribution. Evaluation uses the env's
+``split="test"`` scenes, which the env keeps disjoint from the train split.
+"""
+
+from __future__ import annotations
+
+import circumspect as cs
+import numpy as np
+import torch
+
+DEFAULT_ACTIONS = (-5, -2, -1, 0, 1, 2, 5)
+_SEED_STRIDE = 1 << 32
+
+
+def scene_seed(run_seed: int, update: int, rank: int = 0, world_size: int = 1) -> int:
+    """The generator seed of training batch ``update`` on ``rank``: unique per (seed, update, rank)."""
+    slot = update * world_size + rank
+    if not 0 <= slot < _SEED_STRIDE:
+        raise ValueError(f"update {update} × world size {world_size} exceeds the seed stride")
+    return run_seed * _SEED_STRIDE + slot
+
+
+def make_env(
+    *,
+    setup: str,
+    num_envs: int,
+    steps: int,
+    resolution: int,
+    min_objects: int,
+    max_objects: int,
+    seed: int,
+    split: str,
+    source: str = "live",
+    backend: str | None = None,
+    actions: tuple[int, ...] = DEFAULT_ACTIONS,
+) -> cs.BatchEnv:
+    """A ``circumspect.BatchEnv`` of ``num_envs`` square ``resolution``² episodes of ``steps`` frames."""
+    config = cs.SceneConfig(
+        setup=setup, min_objects=min_objects, max_objects=max_objects, resolution=(resolution, resolution)
+    )
+    return cs.BatchEnv(
+        num_envs,
+        config=config,
+        steps=steps,
+        actions=actions,
+        seed=seed,
+        split=split,
+        source=source,
+        backend=backend,
+    )
+
+
+def frame_tensor(obs: dict[str, np.ndarray], depth_scale_m: float, device: torch.device) -> torch.Tensor:
+    """Observation dict → [B, 4, H, W] float: rgb / 255 and depth / ``depth_scale_m``."""
+    rgb = torch.as_tensor(np.asarray(obs["rgb"]), device=device)
+    depth = torch.as_tensor(np.asarray(obs["depth"]), device=device)
+    colour = rgb.permute(0, 3, 1, 2).float() / 255.0
+    return torch.cat([colour, (depth.float() / depth_scale_m).unsqueeze(1)], dim=1)

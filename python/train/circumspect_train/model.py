@@ -1,0 +1,242 @@
+"""The CNN-LSTM scene model with its seven stream heads and the Q head (paper §III-B).
+
+One call of :meth:`SceneModel.step` consumes one RGB-D frame per env, advances the LSTM
+state and returns every head's output for that frame. The model knows nothing about
+losses, rewards or environments: that is ``streams.py`` and ``rl.py``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, NamedTuple
+
+import torch
+from torch import nn
+
+NUM_SHAPES = 6
+NUM_COLOURS = 8
+QUERY_DIM = NUM_SHAPES + NUM_COLOURS
+ON_TOP_CLASSES = 1 + NUM_SHAPES * NUM_COLOURS  # none, or one (shape, colour) pair
+BELOW_SHAPE_CLASSES = 1 + NUM_SHAPES  # none, or one shape
+ENUM_OUTPUTS = NUM_SHAPES + NUM_COLOURS + 3 + 1  # shape logits, colour logits, xyz, continue
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Every size of the network. ``paper`` and ``small`` are two presets of it."""
+
+    resolution: tuple[int, int] = (64, 64)
+    """Input image (width, height) in pixels."""
+    max_objects: int = 6
+    """Most objects a scene holds (M): count classes 0..M, enumerate decoder steps."""
+    n_actions: int = 7
+    """Outputs of the Q head, one per action."""
+    cnn_channels: tuple[int, ...] = (16, 32, 32, 64, 64)
+    """Output channels of the five stride-2 conv layers."""
+    lstm_hidden: int = 256
+    """Units of the one LSTM layer."""
+    fc_width: int = 256
+    """Width of the inner layers of the 4-layer fully connected block."""
+    embedding: int = 256
+    """Size of the scene embedding s_i."""
+    head_hidden: int = 128
+    """Hidden width of each stream head's MLP and of the Q head."""
+    decoder_hidden: int = 128
+    """Hidden units of the enumerate head's LSTM decoder."""
+    depth_scale_m: float = 3.0
+    """Depth in metres is divided by this before entering the CNN."""
+
+
+PRESETS: dict[str, ModelConfig] = {
+    "paper": ModelConfig(
+        resolution=(128, 128),
+        cnn_channels=(32, 64, 128, 256, 256),
+        lstm_hidden=2048,
+        fc_width=2048,
+        embedding=2048,
+        head_hidden=512,
+        decoder_hidden=512,
+    ),
+    "small": ModelConfig(),
+}
+
+
+def model_config(preset: str, **overrides: Any) -> ModelConfig:
+    """The preset ``paper`` or ``small`` with the non-``None`` ``overrides`` applied."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown model preset {preset!r}; choose one of {sorted(PRESETS)}")
+    known = {f.name for f in fields(ModelConfig)}
+    unknown = set(overrides) - known
+    if unknown:
+        raise ValueError(f"unknown model size field(s) {sorted(unknown)}")
+    given = {k: v for k, v in overrides.items() if v is not None}
+    if "cnn_channels" in given:
+        given["cnn_channels"] = tuple(given["cnn_channels"])
+    if "resolution" in given:
+        given["resolution"] = tuple(given["resolution"])
+    return replace(PRESETS[preset], **given)
+
+
+def config_to_dict(config: ModelConfig) -> dict[str, Any]:
+    """Plain-data form of ``config`` (for checkpoints and JSON)."""
+    return asdict(config)
+
+
+def config_from_dict(data: dict[str, Any]) -> ModelConfig:
+    """Inverse of :func:`config_to_dict`."""
+    data = dict(data)
+    data["resolution"] = tuple(data["resolution"])
+    data["cnn_channels"] = tuple(data["cnn_channels"])
+    return ModelConfig(**data)
+
+
+class HeadOutputs(NamedTuple):
+    """Every head's raw output for one frame of a batch of B envs."""
+
+    embedding: torch.Tensor
+    """[B, E] scene embedding s_i."""
+    count: torch.Tensor
+    """[B, M+1] logits over 0..M objects."""
+    exists: torch.Tensor
+    """[B] logit that the queried object is present."""
+    locate: torch.Tensor
+    """[B, 3] position of the queried object, camera-base frame, metres."""
+    on_top: torch.Tensor
+    """[B, 1 + S·C] logits: none, or the (shape, colour) resting on the queried object."""
+    below_shape: torch.Tensor
+    """[B, 1 + S] logits: none, or the shape the queried object rests on."""
+    screen_uv: torch.Tensor
+    """[B, 2] queried object's image position as a fraction of (width, height), minus 0.5."""
+    screen_visible: torch.Tensor
+    """[B] logit that the queried object is visible in the current image."""
+    enum_shape: torch.Tensor
+    """[B, M, S] per decoder step shape logits."""
+    enum_colour: torch.Tensor
+    """[B, M, C] per decoder step colour logits."""
+    enum_position: torch.Tensor
+    """[B, M, 3] per decoder step position, camera-base frame, metres."""
+    enum_continue: torch.Tensor
+    """[B, M] per decoder step logit that step k emits an object."""
+    q: torch.Tensor
+    """[B, A] Q value of each action."""
+
+
+class Queries(NamedTuple):
+    """The (shape, colour) of each query stream, [B, 2] int64 each."""
+
+    exists: torch.Tensor
+    locate: torch.Tensor
+    on_top: torch.Tensor
+    below_shape: torch.Tensor
+    screen: torch.Tensor
+
+
+LstmState = tuple[torch.Tensor, torch.Tensor]
+
+
+def _mlp(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(in_dim, hidden), nn.LeakyReLU(0.1), nn.Linear(hidden, out_dim))
+
+
+def one_hot_query(query: torch.Tensor) -> torch.Tensor:
+    """[B, 2] (shape, colour) indices → [B, S + C] concatenated one-hots."""
+    shape = nn.functional.one_hot(query[:, 0].clamp(min=0), NUM_SHAPES)
+    colour = nn.functional.one_hot(query[:, 1].clamp(min=0), NUM_COLOURS)
+    return torch.cat([shape, colour], dim=1).float()
+
+
+class EnumerateDecoder(nn.Module):
+    """LSTM decoder that unrolls M steps from s_i, each emitting one object and a continue flag."""
+
+    def __init__(self, embedding: int, hidden: int, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+        self.init_state = nn.Linear(embedding, 2 * hidden)
+        self.step_embedding = nn.Embedding(steps, hidden)
+        self.input_proj = nn.Linear(embedding, hidden)
+        self.cell = nn.LSTMCell(2 * hidden, hidden)
+        self.out = nn.Linear(hidden, ENUM_OUTPUTS)
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """[B, E] → [B, M, ENUM_OUTPUTS]."""
+        h, c = torch.tanh(self.init_state(s)).chunk(2, dim=1)
+        context = self.input_proj(s)
+        outputs = []
+        for k in range(self.steps):
+            step = self.step_embedding.weight[k].expand_as(context)
+            h, c = self.cell(torch.cat([context, step], dim=1), (h, c))
+            outputs.append(self.out(h))
+        return torch.stack(outputs, dim=1)
+
+
+class SceneModel(nn.Module):
+    """5-layer CNN → 1 LSTM layer → BN, 4 FC layers, BN → s_i → seven stream heads and Q."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        width, height = config.resolution
+        layers: list[nn.Module] = []
+        in_channels = 4
+        for out_channels in config.cnn_channels:
+            layers += [nn.Conv2d(in_channels, out_channels, 3, stride=2, padding=1), nn.LeakyReLU(0.1)]
+            in_channels = out_channels
+        self.cnn = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            cnn_features = self.cnn(torch.zeros(1, 4, height, width)).shape[1]
+        self.lstm = nn.LSTMCell(cnn_features, config.lstm_hidden)
+        fc: list[nn.Module] = [nn.BatchNorm1d(config.lstm_hidden)]
+        dims = [config.lstm_hidden, config.fc_width, config.fc_width, config.fc_width, config.embedding]
+        for d_in, d_out in itertools.pairwise(dims):
+            fc += [nn.Linear(d_in, d_out), nn.LeakyReLU(0.1)]
+        fc.append(nn.BatchNorm1d(config.embedding))
+        self.embed = nn.Sequential(*fc)
+
+        e, hh, m = config.embedding, config.head_hidden, config.max_objects
+        self.count_head = _mlp(e, hh, m + 1)
+        self.exists_head = _mlp(e + QUERY_DIM, hh, 1)
+        self.locate_head = _mlp(e + QUERY_DIM, hh, 3)
+        self.on_top_head = _mlp(e + QUERY_DIM, hh, ON_TOP_CLASSES)
+        self.below_shape_head = _mlp(e + QUERY_DIM, hh, BELOW_SHAPE_CLASSES)
+        self.screen_head = _mlp(e + QUERY_DIM, hh, 3)
+        self.enumerate_head = EnumerateDecoder(e, config.decoder_hidden, m)
+        self.q_head = _mlp(e, hh, config.n_actions)
+
+    def step(self, frame: torch.Tensor, queries: Queries, state: LstmState | None) -> tuple[HeadOutputs, LstmState]:
+        """One frame [B, 4, H, W] (``envs.frame_tensor``) → all head outputs and the next LSTM state."""
+        features = self.cnn(frame)
+        h, c = self.lstm(features, state)
+        s = self.embed(h)
+        outs = self.heads(s, queries)
+        return outs, (h, c)
+
+    def heads(self, s: torch.Tensor, queries: Queries) -> HeadOutputs:
+        """Every head's output from the scene embedding ``s`` [B, E]."""
+
+        def with_query(query: torch.Tensor) -> torch.Tensor:
+            return torch.cat([s, one_hot_query(query)], dim=1)
+
+        screen = self.screen_head(with_query(queries.screen))
+        enum = self.enumerate_head(s)
+        return HeadOutputs(
+            embedding=s,
+            count=self.count_head(s),
+            exists=self.exists_head(with_query(queries.exists)).squeeze(1),
+            locate=self.locate_head(with_query(queries.locate)),
+            on_top=self.on_top_head(with_query(queries.on_top)),
+            below_shape=self.below_shape_head(with_query(queries.below_shape)),
+            screen_uv=screen[:, :2],
+            screen_visible=screen[:, 2],
+            enum_shape=enum[..., :NUM_SHAPES],
+            enum_colour=enum[..., NUM_SHAPES : NUM_SHAPES + NUM_COLOURS],
+            enum_position=enum[..., NUM_SHAPES + NUM_COLOURS : NUM_SHAPES + NUM_COLOURS + 3],
+            enum_continue=enum[..., -1],
+            q=self.q_head(s),
+        )
+
+    def forward(
+        self, frame: torch.Tensor, queries: Queries, state: LstmState | None = None
+    ) -> tuple[HeadOutputs, LstmState]:
+        """Same as :meth:`step` (so DistributedDataParallel can wrap the model)."""
+        return self.step(frame, queries, state)

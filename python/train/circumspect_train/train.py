@@ -1,0 +1,386 @@
+"""Train the scene model and its Q head together on live episodes (paper §III-C).
+
+Each update runs one batch of ``num_envs`` episodes of T = ``steps`` frames. At every frame
+the model sees the current RGB-D image, every stream's per-env loss is computed and summed
+into δ[b, i], and the next move is chosen ε-greedily from the Q head. After the episode the
+Monte-Carlo returns of the rewards r_i = δ_i − δ_{i+1} (``circumspect.mc_returns``) are the
+Q targets; the supervised loss (mean δ) and the Q loss are minimised together, with
+backpropagation through time over the whole episode.
+
+Run ``circumspect-train --help`` for the flags; ``torchrun --nproc-per-node N -m
+circumspect_train.train ...`` trains with DistributedDataParallel (gloo on CPU, nccl on CUDA).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from circumspect_train import checkpoint, rl, streams
+from circumspect_train.cli import parse
+from circumspect_train.envs import frame_tensor, make_env, scene_seed
+from circumspect_train.model import ModelConfig, SceneModel, model_config
+
+
+@dataclass
+class Args:
+    """Arguments of a training run."""
+
+    exp_name: str = "circumspect"
+    """Experiment name; the run name is ``{exp_name}__{setup}__s{seed}`` unless ``run_name`` is given."""
+    run_name: str | None = None
+    """Explicit run name (directory under ``runs_dir``)."""
+    runs_dir: str = "runs"
+    """Directory holding one sub-directory per run: TensorBoard logs, checkpoint, args."""
+    seed: int = 1
+    """Seed of everything: weights, exploration, scene sequence."""
+    setup: str = "plain"
+    """Scene setup: ``plain`` or ``occluder``."""
+    min_objects: int = 3
+    """Fewest objects per scene."""
+    max_objects: int = 6
+    """Most objects per scene (M)."""
+    resolution: int = 64
+    """Square image side in pixels."""
+    steps: int = 14
+    """Frames per episode (T)."""
+    num_envs: int = 16
+    """Episodes per batch per rank (at least 2: batchnorm needs a batch)."""
+    updates: int = 500
+    """Training updates; each runs one batch of episodes per rank."""
+    max_minutes: float | None = None
+    """Stop (with a checkpoint) after this many minutes of training, whatever ``updates`` says."""
+    source: str = "live"
+    """``live`` (render on demand) or a dataset directory."""
+    backend: str | None = None
+    """Renderer backend passed to the env (None = its default)."""
+    preset: str = "small"
+    """Model sizes: ``small`` (2-core CPU) or ``paper`` (GPU)."""
+    cnn_channels: tuple[int, ...] | None = None
+    """Override: output channels of the 5 conv layers."""
+    lstm_hidden: int | None = None
+    """Override: LSTM units."""
+    fc_width: int | None = None
+    """Override: width of the fully connected block."""
+    embedding: int | None = None
+    """Override: scene embedding size."""
+    head_hidden: int | None = None
+    """Override: hidden width of the stream and Q heads."""
+    decoder_hidden: int | None = None
+    """Override: hidden units of the enumerate decoder LSTM."""
+    lr: float = 5e-4
+    """Adam learning rate."""
+    max_grad_norm: float = 5.0
+    """Gradient norm clip."""
+    gamma: float = 0.9
+    """Discount of the Monte-Carlo returns."""
+    q_coef: float = 1.0
+    """Weight of the Q loss next to the supervised loss."""
+    eps_start: float = 1.0
+    """ε_0 of the ε-greedy schedule."""
+    eps_decay: float = 0.9999
+    """ε_j = eps_decay · ε_{j−1}, j counting training episodes per env."""
+    eps_floor: float = 0.0
+    """Lower bound of ε."""
+    checkpoint_every: int = 50
+    """Write the checkpoint every this many updates (and at the end)."""
+    resume: bool = False
+    """Continue the run from its checkpoint (same run name)."""
+    device: str = "auto"
+    """``auto`` (CUDA if available), ``cpu``, ``cuda`` or ``cuda:N``."""
+    threads: int = 2
+    """Torch intra-op CPU threads (per rank)."""
+    torch_deterministic: bool = True
+    """Set ``torch.backends.cudnn.deterministic``."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+
+
+@dataclass
+class Rank:
+    """Where this process sits in a (possibly single-process) distributed job."""
+
+    rank: int
+    world_size: int
+    local_rank: int
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def run_name(args: Args) -> str:
+    """The run's directory name: explicit, or derived from the experiment, setup and seed."""
+    return args.run_name or f"{args.exp_name}__{args.setup}__s{args.seed}"
+
+
+def model_config_from_args(args: Args, n_actions: int) -> ModelConfig:
+    """The preset with every given size flag applied, fitted to the env."""
+    return model_config(
+        args.preset,
+        resolution=(args.resolution, args.resolution),
+        max_objects=args.max_objects,
+        n_actions=n_actions,
+        cnn_channels=args.cnn_channels,
+        lstm_hidden=args.lstm_hidden,
+        fc_width=args.fc_width,
+        embedding=args.embedding,
+        head_hidden=args.head_hidden,
+        decoder_hidden=args.decoder_hidden,
+    )
+
+
+def pick_device(name: str, local_rank: int) -> torch.device:
+    """``auto`` → CUDA (this rank's GPU) if available, else CPU."""
+    if name == "auto":
+        name = f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu"
+    return torch.device(name)
+
+
+def init_distributed() -> Rank:
+    """Join the ``torchrun`` process group if there is one (gloo on CPU, nccl on CUDA)."""
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = Rank(int(os.environ.get("RANK", "0")), world_size, int(os.environ.get("LOCAL_RANK", "0")))
+    if world_size > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return rank
+
+
+def rng_states(action_rng: torch.Generator) -> dict[str, Any]:
+    """Every RNG state a resumed run needs."""
+    return {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "action": action_rng.get_state(),
+    }
+
+
+def set_rng_states(states: dict[str, Any], action_rng: torch.Generator) -> None:
+    """Inverse of :func:`rng_states`."""
+    random.setstate(states["python"])
+    np.random.set_state(states["numpy"])
+    torch.set_rng_state(states["torch"])
+    if torch.cuda.is_available() and states["cuda"]:
+        torch.cuda.set_rng_state_all(states["cuda"])
+    action_rng.set_state(states["action"])
+
+
+def run_episode(
+    net: torch.nn.Module,
+    env: Any,
+    obs_labels: tuple[dict[str, Any], dict[str, Any]],
+    config: ModelConfig,
+    eps: float,
+    action_rng: torch.Generator,
+    device: torch.device,
+    timer: dict[str, float],
+) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, np.ndarray]:
+    """One ε-greedy episode of T frames, keeping the graph for backpropagation through time.
+
+    Returns the stream losses stacked [T, B] per stream, δ [T, B] (with graph), the Q values
+    of the taken actions [B, T−1], and the accuracy of count/exists on the last frame.
+    """
+    obs, labels = obs_labels
+    state = None
+    per_stream: dict[str, list[torch.Tensor]] = {name: [] for name in streams.STREAMS}
+    q_taken: list[torch.Tensor] = []
+    last_metrics: dict[str, np.ndarray] = {}
+    for i in range(env.steps):
+        lab = streams.frame_labels(labels, config.resolution, device)
+        out, state = net(frame_tensor(obs, config.depth_scale_m, device), lab.queries, state)
+        for name, value in streams.stream_losses(out, lab).items():
+            per_stream[name].append(value)
+        if i == env.steps - 1:
+            last_metrics = streams.stream_metrics(out, lab, config.resolution)
+            break
+        actions = rl.epsilon_greedy(out.q, eps, action_rng)
+        q_taken.append(out.q.gather(1, actions.to(device)[:, None]).squeeze(1))
+        t0 = time.perf_counter()
+        obs, labels = env.step(actions.numpy())
+        timer["env"] += time.perf_counter() - t0
+    stacked = {name: torch.stack(values) for name, values in per_stream.items()}
+    deltas = torch.stack(list(stacked.values())).sum(dim=0)
+    accuracy = np.array([last_metrics["count_acc"].mean(), last_metrics["exists_acc"].mean()])
+    return stacked, deltas, torch.stack(q_taken, dim=1), accuracy
+
+
+def train(args: Args) -> Path:
+    """Run (or resume) a training run; returns its directory."""
+    if args.num_envs < 2:
+        raise ValueError("num_envs must be at least 2 (batchnorm over the batch of envs)")
+    ranks = init_distributed()
+    device = pick_device(args.device, ranks.local_rank)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    torch.set_num_threads(args.threads)
+    name = run_name(args)
+    run_dir = Path(args.runs_dir) / name
+    ckpt_path = run_dir / "checkpoint.pt"
+
+    # Seeding: identical weights on every rank, exploration and scenes per rank.
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    action_rng = torch.Generator().manual_seed(args.seed * 1000 + ranks.rank)
+
+    env = make_env(
+        setup=args.setup,
+        num_envs=args.num_envs,
+        steps=args.steps,
+        resolution=args.resolution,
+        min_objects=args.min_objects,
+        max_objects=args.max_objects,
+        seed=scene_seed(args.seed, 0, ranks.rank, ranks.world_size),
+        split="train",
+        source=args.source,
+        backend=args.backend,
+    )
+    config = model_config_from_args(args, env.n_actions)
+    model = SceneModel(config).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
+    start_update = 0
+    if args.resume:
+        payload = checkpoint.load(ckpt_path, map_location=device)
+        checkpoint.load_model_state(model, payload, ckpt_path)
+        checkpoint.load_optimizer_state(optimizer, payload, ckpt_path)
+        start_update = int(payload["state"]["update"])
+        set_rng_states(payload["state"]["rng"][min(ranks.rank, len(payload["state"]["rng"]) - 1)], action_rng)
+    net: torch.nn.Module = model
+    if ranks.world_size > 1:
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    writer = None
+    if ranks.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "args.json").write_text(json.dumps(asdict(args), indent=2))
+        writer = SummaryWriter(str(run_dir), purge_step=start_update if args.resume else None)
+        writer.add_text("args", "\n".join(f"{k}: {v}" for k, v in asdict(args).items()), start_update)
+
+    def save(update: int) -> None:
+        states = [rng_states(action_rng)]
+        if ranks.world_size > 1:
+            gathered: list[Any] = [None] * ranks.world_size
+            dist.all_gather_object(gathered, states[0])
+            states = gathered
+        if ranks.is_main:
+            state = {
+                "update": update,
+                "episodes": update * args.num_envs * ranks.world_size,
+                "epsilon": rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor),
+                "rng": states,
+                "args": asdict(args),
+                "world_size": ranks.world_size,
+            }
+            checkpoint.save(ckpt_path, model, config, optimizer, state)
+
+    timer = {"env": 0.0, "total": 0.0}
+    started = time.perf_counter()
+    bar = tqdm(
+        range(start_update, args.updates),
+        initial=start_update,
+        total=args.updates,
+        disable=not (args.progress and ranks.is_main),
+        desc=name,
+        dynamic_ncols=True,
+    )
+    update = start_update
+    for update in bar:
+        if args.max_minutes is not None and time.perf_counter() - started > 60 * args.max_minutes:
+            break
+        model.train()
+        t_update = time.perf_counter()
+        env_before = timer["env"]
+        eps = rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor)
+        t0 = time.perf_counter()
+        obs_labels = env.reset(seed=scene_seed(args.seed, update, ranks.rank, ranks.world_size))
+        timer["env"] += time.perf_counter() - t0
+        per_stream, deltas, q_taken, accuracy = run_episode(
+            net, env, obs_labels, config, eps, action_rng, device, timer
+        )
+        returns = torch.as_tensor(rl.q_targets(deltas.detach().T.cpu().numpy(), args.gamma), device=device)
+        supervised = deltas.mean()
+        q_loss = rl.q_loss(q_taken, returns)
+        loss = supervised + args.q_coef * q_loss
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
+        optimizer.step()
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        dt = time.perf_counter() - t_update
+        timer["total"] += dt
+        done = update + 1
+
+        if writer is not None:
+            for stream, values in per_stream.items():
+                writer.add_scalar(f"losses/{stream}", values.mean().item(), done)
+            writer.add_scalar("losses/supervised", supervised.item(), done)
+            writer.add_scalar("losses/q", q_loss.item(), done)
+            writer.add_scalar("losses/delta_first_frame", deltas[0].mean().item(), done)
+            writer.add_scalar("losses/delta_last_frame", deltas[-1].mean().item(), done)
+            writer.add_scalar("losses/grad_norm", float(grad_norm), done)
+            writer.add_scalar("charts/epsilon", eps, done)
+            writer.add_scalar("charts/episodes", done * args.num_envs * ranks.world_size, done)
+            writer.add_scalar("charts/return_mean", returns.mean().item(), done)
+            writer.add_scalar("charts/episodes_per_s", args.num_envs * ranks.world_size / dt, done)
+            writer.add_scalar("charts/env_time_share", (timer["env"] - env_before) / dt, done)
+            writer.add_scalar("charts/train_count_acc_last_frame", float(accuracy[0]), done)
+            writer.add_scalar("charts/train_exists_acc_last_frame", float(accuracy[1]), done)
+        bar.set_postfix(delta=f"{supervised.item():.2f}", q=f"{q_loss.item():.3f}", eps=f"{eps:.3f}")
+        if done % args.checkpoint_every == 0 or done == args.updates:
+            save(done)
+    else:
+        update = args.updates
+    if update < args.updates:  # stopped by max_minutes
+        save(update)
+    bar.close()
+
+    in_sync = True
+    if ranks.world_size > 1:
+        checksum = torch.stack([p.detach().double().sum() for p in model.parameters()]).sum().reshape(1)
+        gathered_sums = [torch.zeros_like(checksum) for _ in range(ranks.world_size)]
+        dist.all_gather(gathered_sums, checksum)
+        in_sync = all(torch.equal(g, gathered_sums[0]) for g in gathered_sums)
+    if ranks.is_main:
+        episodes = (update - start_update) * args.num_envs * ranks.world_size
+        summary = {
+            "updates": update,
+            "episodes_this_session": episodes,
+            "seconds": timer["total"],
+            "episodes_per_s": episodes / timer["total"] if timer["total"] else 0.0,
+            "env_time_share": timer["env"] / timer["total"] if timer["total"] else 0.0,
+            "world_size": ranks.world_size,
+            "ranks_in_sync": in_sync,
+            "device": str(device),
+        }
+        (run_dir / "train_summary.json").write_text(json.dumps(summary, indent=2))
+        if writer is not None:
+            writer.close()
+    if ranks.world_size > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return run_dir
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point ``circumspect-train``."""
+    train(parse(Args, __doc__.splitlines()[0] if __doc__ else "", argv))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,398 @@
+"""Tests of the training package (python/train): losses, RL targets, CLI runs, resume, DDP."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+TRAIN_SRC = ROOT / "python" / "train"
+if str(TRAIN_SRC) not in sys.path:
+    sys.path.insert(0, str(TRAIN_SRC))
+
+cs = pytest.importorskip("circumspect")
+torch = pytest.importorskip("torch")
+
+from circumspect_train import checkpoint, rl, streams
+from circumspect_train.model import (
+    NUM_COLOURS,
+    NUM_SHAPES,
+    HeadOutputs,
+    Queries,
+    SceneModel,
+    model_config,
+)
+from circumspect_train.train import Args, train
+
+TINY_MODEL = [
+    "--cnn-channels", "4", "4", "8", "8", "8",
+    "--lstm-hidden", "16", "--fc-width", "16", "--embedding", "16",
+    "--head-hidden", "16", "--decoder-hidden", "16",
+]  # fmt: skip
+TINY_RUN = [
+    "--resolution", "32", "--num-envs", "2", "--steps", "3",
+    "--threads", "1", "--no-progress", *TINY_MODEL,
+]  # fmt: skip
+STEPS = 3
+
+
+def tiny_args(tmp_path: Path, **overrides: object) -> Args:
+    base = {
+        "runs_dir": str(tmp_path / "runs"),
+        "run_name": "tiny",
+        "resolution": 32,
+        "num_envs": 2,
+        "steps": STEPS,
+        "updates": 2,
+        "threads": 1,
+        "progress": False,
+        "cnn_channels": (4, 4, 8, 8, 8),
+        "lstm_hidden": 16,
+        "fc_width": 16,
+        "embedding": 16,
+        "head_hidden": 16,
+        "decoder_hidden": 16,
+    }
+    base.update(overrides)
+    return Args(**base)  # type: ignore[arg-type]
+
+
+def subprocess_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(
+        p for p in (str(TRAIN_SRC), env.get("PYTHONPATH", "")) if p
+    )
+    env["OMP_NUM_THREADS"] = "1"
+    return env
+
+
+def run_module(
+    args: list[str], timeout: float = 240
+) -> subprocess.CompletedProcess[str]:
+    proc = subprocess.run(
+        [sys.executable, *args],
+        env=subprocess_env(),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc
+
+
+# --- ε schedule and Q targets -------------------------------------------------------
+
+
+def test_epsilon_schedule_decays_geometrically_from_one() -> None:
+    assert rl.epsilon(0) == 1.0
+    previous = 1.0
+    for j in range(1, 200):
+        current = rl.epsilon(j)
+        assert current == pytest.approx(0.9999 * previous, rel=1e-12)
+        previous = current
+    assert rl.epsilon(10_000) == pytest.approx(0.9999**10_000)
+    assert rl.epsilon(10**6, floor=0.05) == 0.05
+    with pytest.raises(ValueError, match="episode"):
+        rl.epsilon(-1)
+
+
+def test_epsilon_greedy_extremes() -> None:
+    q = torch.tensor([[0.0, 3.0, 1.0], [5.0, 0.0, 1.0]]).repeat(500, 1)
+    gen = torch.Generator().manual_seed(0)
+    greedy = rl.epsilon_greedy(q, 0.0, gen)
+    assert greedy.tolist() == [1, 0] * 500
+    random = rl.epsilon_greedy(q, 1.0, gen)
+    counts = np.bincount(random.numpy(), minlength=3)
+    assert (
+        counts.min() > 250
+    )  # about 333 each; argmax alone would give none to action 2
+
+
+def test_q_targets_equal_mc_returns() -> None:
+    rng = np.random.default_rng(3)
+    deltas = rng.uniform(0, 10, size=(5, 14)).astype(np.float32)
+    for gamma in (0.0, 0.5, 0.9, 1.0):
+        got = rl.q_targets(deltas, gamma)
+        assert got.shape == (5, 13)
+        np.testing.assert_array_equal(got, np.asarray(cs.mc_returns(deltas, gamma)))
+        r = deltas[:, :-1].astype(np.float64) - deltas[:, 1:]
+        expected = np.stack(
+            [sum(gamma**t * r[:, i + t] for t in range(13 - i)) for i in range(13)],
+            axis=1,
+        )
+        np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+
+
+# --- enumerate stream ----------------------------------------------------------------
+
+
+def random_frame(
+    rng: np.random.Generator, batch: int, m: int
+) -> tuple[HeadOutputs, dict]:
+    def t(*shape: int) -> torch.Tensor:
+        return torch.as_tensor(rng.normal(size=shape), dtype=torch.float32)
+
+    out = HeadOutputs(
+        embedding=t(batch, 8),
+        count=t(batch, m + 1),
+        exists=t(batch),
+        locate=t(batch, 3),
+        on_top=t(batch, 1 + NUM_SHAPES * NUM_COLOURS),
+        below_shape=t(batch, 1 + NUM_SHAPES),
+        screen_uv=t(batch, 2),
+        screen_visible=t(batch),
+        enum_shape=t(batch, m, NUM_SHAPES),
+        enum_colour=t(batch, m, NUM_COLOURS),
+        enum_position=t(batch, m, 3),
+        enum_continue=t(batch, m),
+        q=t(batch, 7),
+    )
+    counts = rng.integers(1, m + 1, size=batch)
+    shape = -np.ones((batch, m), np.int64)
+    colour = -np.ones((batch, m), np.int64)
+    position = np.zeros((batch, m, 3), np.float32)
+    for b, n in enumerate(counts):
+        pairs = rng.choice(NUM_SHAPES * NUM_COLOURS, n, replace=False)
+        shape[b, :n], colour[b, :n] = pairs // NUM_COLOURS, pairs % NUM_COLOURS
+        position[b, :n] = rng.normal(size=(n, 3))
+    labels = {
+        "object_shape": shape,
+        "object_colour": colour,
+        "object_position": position,
+        "count": counts.astype(np.int64),
+    }
+    return out, labels
+
+
+def frame_labels_from(labels: dict) -> streams.FrameLabels:
+    batch = labels["count"].shape[0]
+    zeros2 = torch.zeros(batch, 2, dtype=torch.int64)
+    return streams.FrameLabels(
+        count=torch.as_tensor(labels["count"]),
+        object_shape=torch.as_tensor(labels["object_shape"]),
+        object_colour=torch.as_tensor(labels["object_colour"]),
+        object_position=torch.as_tensor(labels["object_position"]),
+        queries=Queries(zeros2, zeros2, zeros2, zeros2, zeros2),
+        exists_answer=torch.zeros(batch),
+        locate_answer=torch.zeros(batch, 3),
+        on_top_class=torch.zeros(batch, dtype=torch.int64),
+        below_shape_class=torch.zeros(batch, dtype=torch.int64),
+        screen_uv=torch.zeros(batch, 2),
+        screen_visible=torch.zeros(batch),
+    )
+
+
+def test_enumerate_loss_is_invariant_to_ground_truth_order() -> None:
+    rng = np.random.default_rng(7)
+    out, labels = random_frame(rng, batch=6, m=6)
+    base = streams.enumerate_loss(out, frame_labels_from(labels))
+    assert torch.isfinite(base).all()
+    for _ in range(5):
+        permuted = {k: v.copy() for k, v in labels.items()}
+        for b in range(6):
+            perm = rng.permutation(6)  # moves padding slots around too
+            for key in ("object_shape", "object_colour", "object_position"):
+                permuted[key][b] = labels[key][b][perm]
+        got = streams.enumerate_loss(out, frame_labels_from(permuted))
+        torch.testing.assert_close(got, base)
+
+
+def test_enumerate_matching_minimises_total_distance() -> None:
+    scipy_optimize = pytest.importorskip("scipy.optimize")
+    rng = np.random.default_rng(11)
+    out, labels = random_frame(rng, batch=8, m=6)
+    lab = frame_labels_from(labels)
+    env, slot, obj = streams.match_objects(
+        out.enum_position, lab.object_position, lab.object_shape >= 0
+    )
+    for b in range(8):
+        g = int(labels["count"][b])
+        pred = out.enum_position[b, :g].numpy()
+        true = labels["object_position"][b, :g]
+        cost = np.linalg.norm(pred[:, None] - true[None], axis=2)
+        rows, cols = scipy_optimize.linear_sum_assignment(cost)
+        mine = env == b
+        assert sorted(slot[mine]) == list(range(g))
+        assert cost[slot[mine], obj[mine]].sum() == pytest.approx(
+            cost[rows, cols].sum(), rel=1e-6
+        )
+
+
+def test_enumerate_loss_is_low_for_a_perfect_answer_in_any_slot_order() -> None:
+    rng = np.random.default_rng(5)
+    out, labels = random_frame(rng, batch=3, m=6)
+    big = 30.0
+    shape_logits = torch.full_like(out.enum_shape, -big)
+    colour_logits = torch.full_like(out.enum_colour, -big)
+    position = torch.zeros_like(out.enum_position)
+    cont = torch.full_like(out.enum_continue, -big)
+    for b in range(3):
+        g = int(labels["count"][b])
+        perm = rng.permutation(g)
+        for k, j in enumerate(perm):
+            shape_logits[b, k, labels["object_shape"][b, j]] = big
+            colour_logits[b, k, labels["object_colour"][b, j]] = big
+            position[b, k] = torch.as_tensor(labels["object_position"][b, j])
+            cont[b, k] = big
+    perfect = out._replace(
+        enum_shape=shape_logits,
+        enum_colour=colour_logits,
+        enum_position=position,
+        enum_continue=cont,
+    )
+    loss = streams.enumerate_loss(perfect, frame_labels_from(labels))
+    assert loss.max().item() < 1e-6
+    assert streams.enumerate_loss(out, frame_labels_from(labels)).min().item() > 1.0
+
+
+# --- training runs -------------------------------------------------------------------
+
+
+def read_success_csv(path: Path) -> list[list[str]]:
+    with path.open() as fh:
+        return list(csv.reader(fh))
+
+
+def test_train_then_eval_smoke(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    run_module(
+        ["-m", "circumspect_train.train", "--runs-dir", str(runs), "--run-name", "smoke",
+         "--updates", "2", "--checkpoint-every", "1", *TINY_RUN]
+    )  # fmt: skip
+    run_dir = runs / "smoke"
+    assert (run_dir / "checkpoint.pt").is_file()
+    assert list(run_dir.glob("events.out.tfevents.*")), "no TensorBoard log"
+    summary = json.loads((run_dir / "train_summary.json").read_text())
+    assert summary["updates"] == 2
+    assert 0.0 < summary["env_time_share"] < 1.0
+
+    out = tmp_path / "eval"
+    proc = run_module(
+        ["-m", "circumspect_train.evaluate", "--checkpoint", str(run_dir / "checkpoint.pt"),
+         "--out", str(out), "--episodes", "2", "--num-envs", "2", "--threads", "1",
+         "--no-progress"]
+    )  # fmt: skip
+    rows = read_success_csv(out / "success.csv")
+    assert rows[0] == ["policy", *[f"frame_{i + 1}" for i in range(STEPS)]]
+    policies = [row[0] for row in rows[1:]]
+    assert policies == [
+        "random",
+        "static+1",
+        "static+2",
+        "static+5",
+        "greedy",
+        "oracle",
+    ]
+    values = np.array([[float(v) for v in row[1:]] for row in rows[1:]])
+    assert values.shape == (6, STEPS)
+    assert ((values >= 0.0) & (values <= 1.0)).all()
+    results = json.loads((out / "eval.json").read_text())
+    assert results["episodes"] == 2
+    for res in results["policies"].values():
+        assert len(res["success_rate"]) == STEPS
+        for name in ("count_acc", "exists_acc", "on_top_acc", "below_shape_acc"):
+            acc = np.array(res["streams"][name])
+            assert acc.shape == (STEPS,)
+            assert ((acc >= 0) & (acc <= 1)).all()
+        assert np.all(np.array(res["delta"]) > 0)
+    hist = results["policies"]["static+2"]["action_histogram"]
+    assert hist["2"] == 2 * (STEPS - 1) and sum(hist.values()) == hist["2"]
+    assert (out / "success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "oracle" in proc.stdout
+
+
+def test_torchrun_two_processes_gloo(tmp_path: Path) -> None:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    runs = tmp_path / "runs"
+    run_module(
+        ["-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-addr", "127.0.0.1",
+         "--master-port", str(port), "-m", "circumspect_train.train", "--runs-dir", str(runs),
+         "--run-name", "ddp", "--updates", "2", "--device", "cpu", *TINY_RUN]
+    )  # fmt: skip
+    summary = json.loads((runs / "ddp" / "train_summary.json").read_text())
+    assert summary["world_size"] == 2
+    assert summary["ranks_in_sync"] is True
+    payload = checkpoint.load(runs / "ddp" / "checkpoint.pt")
+    assert payload["state"]["episodes"] == 2 * 2 * 2
+    assert len(payload["state"]["rng"]) == 2
+
+
+def test_resume_continues_the_same_run(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    straight = train(
+        tiny_args(tmp_path, run_name="straight", updates=4, checkpoint_every=2)
+    )
+    train(tiny_args(tmp_path, run_name="resumed", updates=2, checkpoint_every=2))
+    resumed = train(
+        tiny_args(
+            tmp_path, run_name="resumed", updates=4, checkpoint_every=2, resume=True
+        )
+    )
+    a = checkpoint.load(straight / "checkpoint.pt")
+    b = checkpoint.load(resumed / "checkpoint.pt")
+    assert a["state"]["update"] == b["state"]["update"] == 4
+    assert b["state"]["epsilon"] == pytest.approx(0.9999**4)
+    for key, value in a["model"].items():
+        torch.testing.assert_close(b["model"][key], value, rtol=0, atol=1e-6, msg=key)
+    opt_a, opt_b = a["optimizer"]["state"], b["optimizer"]["state"]
+    assert opt_a.keys() == opt_b.keys()
+    for index, state in opt_a.items():
+        assert float(state["step"]) == float(opt_b[index]["step"]) == 4.0
+        torch.testing.assert_close(
+            opt_b[index]["exp_avg"], state["exp_avg"], rtol=0, atol=1e-6
+        )
+        torch.testing.assert_close(
+            opt_b[index]["exp_avg_sq"], state["exp_avg_sq"], rtol=0, atol=1e-8
+        )
+
+
+def test_mismatched_checkpoint_raises_checkpoint_error(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    run_dir = train(
+        tiny_args(tmp_path, run_name="mismatch", updates=1, checkpoint_every=1)
+    )
+    path = run_dir / "checkpoint.pt"
+    payload = checkpoint.load(path)
+    wider = SceneModel(model_config("small", resolution=(32, 32), cnn_channels=(4, 4, 8, 8, 8), lstm_hidden=32,
+                                    fc_width=16, embedding=16, head_hidden=16, decoder_hidden=16))  # fmt: skip
+    with pytest.raises(checkpoint.CheckpointError, match=r"lstm\.weight_ih"):
+        checkpoint.load_model_state(wider, payload, path)
+    with pytest.raises(checkpoint.CheckpointError, match="does not fit"):
+        train(
+            tiny_args(
+                tmp_path, run_name="mismatch", updates=2, lstm_hidden=32, resume=True
+            )
+        )
+    bogus = tmp_path / "bogus.pt"
+    bogus.write_bytes(b"not a checkpoint")
+    with pytest.raises(checkpoint.CheckpointError, match="cannot read"):
+        checkpoint.load(bogus)
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint"):
+        checkpoint.load(tmp_path / "missing.pt")
+
+
+def test_demo_quick(tmp_path: Path) -> None:
+    out = tmp_path / "results"
+    proc = run_module(
+        ["-m", "circumspect_train.demo", "--quick", "--out", str(out), "--runs-dir",
+         str(tmp_path / "runs"), "--no-progress", "--threads", "1", "--resolution", "32"]
+    )  # fmt: skip
+    for setup in ("plain", "occluder"):
+        rows = read_success_csv(out / setup / "success.csv")
+        assert len(rows) == 7
+        assert (out / setup / "success.png").is_file()
+    summary = read_success_csv(out / "summary.csv")
+    assert len(summary) == 1 + 2 * 6
+    assert "demo finished" in proc.stdout
