@@ -94,7 +94,8 @@ def choose_actions(
         for a in range(env.n_actions):
             obs, labels = env.peek(np.full(batch, a, dtype=np.int64))
             lab = streams.frame_labels(labels, model.config.resolution, device)
-            peek_out, _ = model.step(frame_tensor(obs, model.config.depth_scale_m, device), lab.queries, state)
+            s, _ = model.step(frame_tensor(obs, model.config.depth_scale_m, device), state)
+            peek_out = model.heads(s, lab.queries)
             next_delta[a] = streams.delta(streams.stream_losses(peek_out, lab)).cpu().numpy()
         return next_delta.argmin(axis=0)
     raise ValueError(f"unknown policy {policy!r}; choose from {POLICIES} or static+K")
@@ -118,7 +119,8 @@ def evaluate_policy(
         state = None
         for i in range(steps):
             lab = streams.frame_labels(labels, model.config.resolution, device)
-            out, next_state = model.step(frame_tensor(obs, model.config.depth_scale_m, device), lab.queries, state)
+            s, next_state = model.step(frame_tensor(obs, model.config.depth_scale_m, device), state)
+            out = model.heads(s, lab.queries)
             success[rows, i] = cs.success_rate_batch(streams.enumerated_objects(out), streams.true_objects(labels), tau)
             deltas[rows, i] = streams.delta(streams.stream_losses(out, lab)).cpu().numpy()
             for name, value in streams.stream_metrics(out, lab, model.config.resolution).items():

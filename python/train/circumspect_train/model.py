@@ -1,7 +1,8 @@
 """The CNN-LSTM scene model with its seven stream heads and the Q head (paper §III-B).
 
 One call of :meth:`SceneModel.step` consumes one RGB-D frame per env, advances the LSTM
-state and returns every head's output for that frame. The model knows nothing about
+state and returns the scene embedding s_i; :meth:`SceneModel.heads` turns embeddings (of one
+frame, or of every frame of an episode at once) into every head's output. The model knows nothing about
 losses, rewards or environments: that is ``streams.py`` and ``rl.py``.
 """
 
@@ -203,16 +204,14 @@ class SceneModel(nn.Module):
         self.enumerate_head = EnumerateDecoder(e, config.decoder_hidden, m)
         self.q_head = _mlp(e, hh, config.n_actions)
 
-    def step(self, frame: torch.Tensor, queries: Queries, state: LstmState | None) -> tuple[HeadOutputs, LstmState]:
-        """One frame [B, 4, H, W] (``envs.frame_tensor``) → all head outputs and the next LSTM state."""
+    def step(self, frame: torch.Tensor, state: LstmState | None) -> tuple[torch.Tensor, LstmState]:
+        """One frame [B, 4, H, W] (``envs.frame_tensor``) → scene embedding s_i [B, E] and the next LSTM state."""
         features = self.cnn(frame)
         h, c = self.lstm(features, state)
-        s = self.embed(h)
-        outs = self.heads(s, queries)
-        return outs, (h, c)
+        return self.embed(h), (h, c)
 
     def heads(self, s: torch.Tensor, queries: Queries) -> HeadOutputs:
-        """Every head's output from the scene embedding ``s`` [B, E]."""
+        """Every head's output from scene embeddings ``s`` [N, E] and their queries (each [N, 2])."""
 
         def with_query(query: torch.Tensor) -> torch.Tensor:
             return torch.cat([s, one_hot_query(query)], dim=1)
@@ -236,7 +235,12 @@ class SceneModel(nn.Module):
         )
 
     def forward(
-        self, frame: torch.Tensor, queries: Queries, state: LstmState | None = None
-    ) -> tuple[HeadOutputs, LstmState]:
-        """Same as :meth:`step` (so DistributedDataParallel can wrap the model)."""
-        return self.step(frame, queries, state)
+        self, frame: torch.Tensor, state: LstmState | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, LstmState]:
+        """One frame → (s_i [B, E], Q values [B, A], next LSTM state): what acting needs.
+
+        The stream heads, which only the losses need, run once per episode on every frame's
+        s_i together (:meth:`heads`); this is the call DistributedDataParallel wraps.
+        """
+        s, state = self.step(frame, state)
+        return s, self.q_head(s), state

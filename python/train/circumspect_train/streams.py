@@ -81,6 +81,13 @@ def frame_labels(labels: dict[str, np.ndarray], resolution: tuple[int, int], dev
     )
 
 
+def cat_labels(frames: list[FrameLabels]) -> FrameLabels:
+    """Concatenate the labels of several frames along the batch axis (frame-major)."""
+    queries = Queries(*(torch.cat([f.queries[k] for f in frames]) for k in range(len(Queries._fields))))
+    fields = {name: torch.cat([getattr(f, name) for f in frames]) for name in FrameLabels._fields if name != "queries"}
+    return FrameLabels(queries=queries, **fields)
+
+
 def match_objects(
     predicted_m: torch.Tensor, true_m: torch.Tensor, present: torch.Tensor
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

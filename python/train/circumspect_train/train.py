@@ -181,41 +181,44 @@ def set_rng_states(states: dict[str, Any], action_rng: torch.Generator) -> None:
 
 def run_episode(
     net: torch.nn.Module,
+    model: SceneModel,
     env: Any,
     obs_labels: tuple[dict[str, Any], dict[str, Any]],
-    config: ModelConfig,
     eps: float,
     action_rng: torch.Generator,
     device: torch.device,
     timer: dict[str, float],
-) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, np.ndarray]:
+) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, dict[str, np.ndarray]]:
     """One ε-greedy episode of T frames, keeping the graph for backpropagation through time.
 
-    Returns the stream losses stacked [T, B] per stream, δ [T, B] (with graph), the Q values
-    of the taken actions [B, T−1], and the accuracy of count/exists on the last frame.
+    Acting needs only s_i and Q per frame; the stream heads then run once on all T·B
+    embeddings. Returns each stream's losses [T, B], δ [T, B] (with graph), the Q values of
+    the taken actions [B, T−1], and the stream metrics of the last frame ([B] each).
     """
+    config = model.config
     obs, labels = obs_labels
     state = None
-    per_stream: dict[str, list[torch.Tensor]] = {name: [] for name in streams.STREAMS}
+    embeddings: list[torch.Tensor] = []
+    frame_labels: list[streams.FrameLabels] = []
     q_taken: list[torch.Tensor] = []
-    last_metrics: dict[str, np.ndarray] = {}
     for i in range(env.steps):
-        lab = streams.frame_labels(labels, config.resolution, device)
-        out, state = net(frame_tensor(obs, config.depth_scale_m, device), lab.queries, state)
-        for name, value in streams.stream_losses(out, lab).items():
-            per_stream[name].append(value)
+        frame_labels.append(streams.frame_labels(labels, config.resolution, device))
+        s, q, state = net(frame_tensor(obs, config.depth_scale_m, device), state)
+        embeddings.append(s)
         if i == env.steps - 1:
-            last_metrics = streams.stream_metrics(out, lab, config.resolution)
             break
-        actions = rl.epsilon_greedy(out.q, eps, action_rng)
-        q_taken.append(out.q.gather(1, actions.to(device)[:, None]).squeeze(1))
+        actions = rl.epsilon_greedy(q, eps, action_rng)
+        q_taken.append(q.gather(1, actions.to(device)[:, None]).squeeze(1))
         t0 = time.perf_counter()
         obs, labels = env.step(actions.numpy())
         timer["env"] += time.perf_counter() - t0
-    stacked = {name: torch.stack(values) for name, values in per_stream.items()}
-    deltas = torch.stack(list(stacked.values())).sum(dim=0)
-    accuracy = np.array([last_metrics["count_acc"].mean(), last_metrics["exists_acc"].mean()])
-    return stacked, deltas, torch.stack(q_taken, dim=1), accuracy
+    steps, batch = len(embeddings), embeddings[0].shape[0]
+    lab = streams.cat_labels(frame_labels)
+    out = model.heads(torch.cat(embeddings), lab.queries)
+    per_stream = {name: value.view(steps, batch) for name, value in streams.stream_losses(out, lab).items()}
+    deltas = torch.stack(list(per_stream.values())).sum(dim=0)
+    metrics = {k: v.reshape(steps, batch)[-1] for k, v in streams.stream_metrics(out, lab, config.resolution).items()}
+    return per_stream, deltas, torch.stack(q_taken, dim=1), metrics
 
 
 def train(args: Args) -> Path:
@@ -230,6 +233,7 @@ def train(args: Args) -> Path:
     name = run_name(args)
     run_dir = Path(args.runs_dir) / name
     ckpt_path = run_dir / "checkpoint.pt"
+    metrics_path = run_dir / "metrics.jsonl"
 
     # Seeding: identical weights on every rank, exploration and scenes per rank.
     random.seed(args.seed)
@@ -269,6 +273,12 @@ def train(args: Args) -> Path:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "args.json").write_text(json.dumps(asdict(args), indent=2))
         writer = SummaryWriter(str(run_dir), purge_step=start_update if args.resume else None)
+        kept = []
+        if args.resume and metrics_path.is_file():
+            kept = [
+                line for line in metrics_path.read_text().splitlines() if json.loads(line)["update"] <= start_update
+            ]
+        metrics_path.write_text("".join(line + "\n" for line in kept))
         writer.add_text("args", "\n".join(f"{k}: {v}" for k, v in asdict(args).items()), start_update)
 
     def save(update: int) -> None:
@@ -309,8 +319,8 @@ def train(args: Args) -> Path:
         t0 = time.perf_counter()
         obs_labels = env.reset(seed=scene_seed(args.seed, update, ranks.rank, ranks.world_size))
         timer["env"] += time.perf_counter() - t0
-        per_stream, deltas, q_taken, accuracy = run_episode(
-            net, env, obs_labels, config, eps, action_rng, device, timer
+        per_stream, deltas, q_taken, last_frame = run_episode(
+            net, model, env, obs_labels, eps, action_rng, device, timer
         )
         returns = torch.as_tensor(rl.q_targets(deltas.detach().T.cpu().numpy(), args.gamma), device=device)
         supervised = deltas.mean()
@@ -327,20 +337,25 @@ def train(args: Args) -> Path:
         done = update + 1
 
         if writer is not None:
-            for stream, values in per_stream.items():
-                writer.add_scalar(f"losses/{stream}", values.mean().item(), done)
-            writer.add_scalar("losses/supervised", supervised.item(), done)
-            writer.add_scalar("losses/q", q_loss.item(), done)
-            writer.add_scalar("losses/delta_first_frame", deltas[0].mean().item(), done)
-            writer.add_scalar("losses/delta_last_frame", deltas[-1].mean().item(), done)
-            writer.add_scalar("losses/grad_norm", float(grad_norm), done)
-            writer.add_scalar("charts/epsilon", eps, done)
-            writer.add_scalar("charts/episodes", done * args.num_envs * ranks.world_size, done)
-            writer.add_scalar("charts/return_mean", returns.mean().item(), done)
-            writer.add_scalar("charts/episodes_per_s", args.num_envs * ranks.world_size / dt, done)
-            writer.add_scalar("charts/env_time_share", (timer["env"] - env_before) / dt, done)
-            writer.add_scalar("charts/train_count_acc_last_frame", float(accuracy[0]), done)
-            writer.add_scalar("charts/train_exists_acc_last_frame", float(accuracy[1]), done)
+            scalars = {f"losses/{stream}": values.mean().item() for stream, values in per_stream.items()}
+            scalars |= {
+                "losses/supervised": supervised.item(),
+                "losses/q": q_loss.item(),
+                "losses/delta_first_frame": deltas[0].mean().item(),
+                "losses/delta_last_frame": deltas[-1].mean().item(),
+                "losses/grad_norm": float(grad_norm),
+                "charts/epsilon": eps,
+                "charts/episodes": done * args.num_envs * ranks.world_size,
+                "charts/return_mean": returns.mean().item(),
+                "charts/episodes_per_s": args.num_envs * ranks.world_size / dt,
+                "charts/env_time_share": (timer["env"] - env_before) / dt,
+                "charts/train_count_acc_last_frame": float(last_frame["count_acc"].mean()),
+                "charts/train_exists_acc_last_frame": float(last_frame["exists_acc"].mean()),
+            }
+            for key, value in scalars.items():
+                writer.add_scalar(key, value, done)
+            with metrics_path.open("a") as fh:
+                fh.write(json.dumps({"update": done, **scalars}) + "\n")
         bar.set_postfix(delta=f"{supervised.item():.2f}", q=f"{q_loss.item():.3f}", eps=f"{eps:.3f}")
         if done % args.checkpoint_every == 0 or done == args.updates:
             save(done)
