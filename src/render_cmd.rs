@@ -31,7 +31,7 @@ pub struct RenderArgs {
     #[arg(long, value_name = "DIR", default_value = "render")]
     pub out: PathBuf,
     /// Graphics backend: auto (hardware first, then software Vulkan, then software GL;
-    /// CIRCUMSPECT_BACKEND overrides it), vulkan or gl.
+    /// `CIRCUMSPECT_BACKEND` overrides it), vulkan or gl.
     #[arg(long, value_name = "auto|vulkan|gl", default_value = "auto")]
     pub backend: String,
 }

@@ -46,7 +46,7 @@ impl Default for DepthNoise {
     }
 }
 
-/// SplitMix64 finaliser: a 64-bit mix with full avalanche.
+/// `SplitMix64` finaliser: a 64-bit mix with full avalanche.
 fn mix64(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -201,7 +201,7 @@ mod tests {
             let x = i % w;
             let near_hole = i == 1 || i == w;
             if x == 3 || x == 4 || i == 0 || near_hole {
-                assert_eq!(*z, 0.0, "pixel {i}");
+                assert_eq!(z.to_bits(), 0, "pixel {i}");
             } else {
                 assert!(*z > 0.5, "pixel {i}");
             }

@@ -10,7 +10,7 @@ pub enum RenderError {
     UnknownBackend {
         /// The name as given.
         name: String,
-        /// Where the name came from, e.g. " (from CIRCUMSPECT_BACKEND)".
+        /// Where the name came from, e.g. `" (from CIRCUMSPECT_BACKEND)"`.
         source_hint: String,
     },
     /// No graphics adapter for the requested backend.

@@ -4,6 +4,10 @@ use crate::adapter_summary::{is_software, AdapterSummary};
 use crate::backend::Backend;
 use crate::error::RenderError;
 
+/// Set to `0` to draw each view under its own scissor even where clip distances would
+/// allow one draw per mesh for all views.
+pub const MERGED_DRAWS_ENV: &str = "CIRCUMSPECT_MERGED_DRAWS";
+
 /// A wgpu device and queue on the chosen adapter, with a summary of that adapter.
 #[derive(Debug)]
 pub struct Gpu {
@@ -87,7 +91,8 @@ impl Gpu {
         let backend = backend.resolve_env()?;
         let adapter = choose_adapter(backend)?;
         let info = adapter.get_info();
-        let merged_draws = adapter.features().contains(wgpu::Features::CLIP_DISTANCES);
+        let merged_draws = adapter.features().contains(wgpu::Features::CLIP_DISTANCES)
+            && std::env::var(MERGED_DRAWS_ENV).map_or(true, |v| v != "0");
         let required_features = if merged_draws {
             wgpu::Features::CLIP_DISTANCES
         } else {

@@ -8,7 +8,7 @@
 //! instead of lying inside it, which halves the silhouette error of an inscribed polygon.
 //!
 //! Triangle budgets (front and back faces, before culling): cube 12, pyramid 6,
-//! cylinder 92, cone 46, sphere 224, capsule 256, occluder 12, ground 62.
+//! cylinder 60, cone 30, sphere 224, capsule 256, occluder 12, ground 30.
 
 use std::f32::consts::{PI, TAU};
 
@@ -16,13 +16,13 @@ use bytemuck::{Pod, Zeroable};
 use circumspect_scene::{Shape, ShapeDims, Vec3};
 
 /// Segments around the axis of cylinders and cones.
-pub const CYLINDER_SEGMENTS: u32 = 24;
+pub const CYLINDER_SEGMENTS: u32 = 16;
 /// Segments around spheres and capsules.
 pub const SPHERE_SEGMENTS: u32 = 16;
 /// Latitude bands of a sphere (pole to pole); a capsule cap has half as many.
 pub const SPHERE_BANDS: u32 = 8;
 /// Segments of the ground disk.
-pub const GROUND_SEGMENTS: u32 = 64;
+pub const GROUND_SEGMENTS: u32 = 32;
 /// Radius of the ground disk, metres.
 pub const GROUND_RADIUS_M: f32 = 4.0;
 
@@ -356,7 +356,7 @@ mod tests {
             .iter()
             .map(|(_, m)| m.triangle_count())
             .collect();
-        assert_eq!(counts, vec![12, 224, 92, 46, 256, 6, 62]);
+        assert_eq!(counts, vec![12, 224, 60, 30, 256, 6, 30]);
         for shape in Shape::ALL {
             let dims = shape.dims(1.0);
             let mesh = Mesh::of_shape(shape);

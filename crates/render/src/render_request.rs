@@ -8,7 +8,7 @@ use circumspect_scene::{Mat4, Scene};
 pub struct RenderRequest<'a> {
     /// The scene.
     pub scene: &'a Scene,
-    /// Camera pose: maps OpenCV camera-frame points (x right, y down, z forward) to world
+    /// Camera pose: maps `OpenCV` camera-frame points (x right, y down, z forward) to world
     /// points.
     pub world_from_camera: Mat4,
 }

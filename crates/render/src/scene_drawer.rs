@@ -30,6 +30,11 @@ pub const LIGHT_TOWARDS_WORLD: [f32; 3] = [0.4, 0.25, 1.0];
 const KINDS: usize = 8;
 const KIND_OCCLUDER: usize = 6;
 const KIND_GROUND: usize = 7;
+/// Pixels per render pass: a batch is drawn in passes over a small atlas of at most this
+/// many pixels (4 views at 128×128), each copied out before the next, all in one
+/// submission. Small passes keep the software rasteriser's attachments in cache; one big
+/// atlas of 256 views measured ~40 % slower on lavapipe.
+const CHUNK_PIXELS: u64 = 1 << 16;
 /// Bytes per atlas texel: depth bits + packed colour and mask.
 const TEXEL_BYTES: u32 = 8;
 
@@ -69,10 +74,11 @@ impl Layout {
         let n = n_views as u32;
         let max_cols = (max_dim / width).max(1);
         let max_rows = (max_dim / height).max(1);
-        let cols = (f64::from(n).sqrt().ceil() as u32).clamp(1, max_cols);
-        let rows_needed = n.div_ceil(cols);
-        let rows = rows_needed.min(max_rows);
-        let chunks = rows_needed.div_ceil(rows);
+        let budget = (CHUNK_PIXELS / (u64::from(width) * u64::from(height))).max(1) as u32;
+        let per_chunk = n.min(budget);
+        let cols = (f64::from(per_chunk).sqrt().ceil() as u32).clamp(1, max_cols);
+        let rows = per_chunk.div_ceil(cols).clamp(1, max_rows);
+        let chunks = n.div_ceil(cols * rows);
         let bytes_per_row =
             (cols * width * TEXEL_BYTES).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
         Layout {
@@ -294,6 +300,89 @@ fn clip_from_camera(k: &Intrinsics, tx: u32, ty: u32, atlas_w: u32, atlas_h: u32
     .transpose()
 }
 
+/// The one render pipeline: instanced meshes, back faces culled, depth test, one
+/// `Rg32Uint` target; with `merged_draws`, instances are clipped to their view's tile.
+fn create_pipeline(device: &wgpu::Device, merged_draws: bool) -> wgpu::RenderPipeline {
+    let template = include_str!("shader.wgsl");
+    let source = if merged_draws {
+        format!(
+            "enable clip_distances;\n{}",
+            template
+                .replace("CLIP_FIELD", "@builtin(clip_distances) clip_distances: array<f32, 4>,")
+                .replace(
+                    "CLIP_ASSIGN",
+                    "out.clip_distances = array<f32, 4>(clip.x - tile_ndc.x * clip.w, tile_ndc.y * clip.w - clip.x, \
+                     clip.y - tile_ndc.z * clip.w, tile_ndc.w * clip.w - clip.y);",
+                )
+        )
+    } else {
+        template
+            .replace("CLIP_FIELD", "")
+            .replace("CLIP_ASSIGN", "")
+    };
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("circumspect scene shader"),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    });
+    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("circumspect scene layout"),
+        bind_group_layouts: &[],
+        immediate_size: 0,
+    });
+    let vertex_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
+    let instance_attributes = wgpu::vertex_attr_array![
+        2 => Float32x4, 3 => Float32x4, 4 => Float32x4, 5 => Float32x4,
+        6 => Float32x4, 7 => Float32x3, 8 => Uint32
+    ];
+    device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some("circumspect scene pipeline"),
+        layout: Some(&layout),
+        vertex: wgpu::VertexState {
+            module: &module,
+            entry_point: Some("vs_main"),
+            compilation_options: wgpu::PipelineCompilationOptions::default(),
+            buffers: &[
+                Some(wgpu::VertexBufferLayout {
+                    array_stride: std::mem::size_of::<Vertex>() as u64,
+                    step_mode: wgpu::VertexStepMode::Vertex,
+                    attributes: &vertex_attributes,
+                }),
+                Some(wgpu::VertexBufferLayout {
+                    array_stride: std::mem::size_of::<InstanceRaw>() as u64,
+                    step_mode: wgpu::VertexStepMode::Instance,
+                    attributes: &instance_attributes,
+                }),
+            ],
+        },
+        primitive: wgpu::PrimitiveState {
+            topology: wgpu::PrimitiveTopology::TriangleList,
+            front_face: wgpu::FrontFace::Ccw,
+            cull_mode: Some(wgpu::Face::Back),
+            ..Default::default()
+        },
+        depth_stencil: Some(wgpu::DepthStencilState {
+            format: wgpu::TextureFormat::Depth32Float,
+            depth_write_enabled: Some(true),
+            depth_compare: Some(wgpu::CompareFunction::Less),
+            stencil: wgpu::StencilState::default(),
+            bias: wgpu::DepthBiasState::default(),
+        }),
+        multisample: wgpu::MultisampleState::default(),
+        fragment: Some(wgpu::FragmentState {
+            module: &module,
+            entry_point: Some("fs_main"),
+            compilation_options: wgpu::PipelineCompilationOptions::default(),
+            targets: &[Some(wgpu::ColorTargetState {
+                format: wgpu::TextureFormat::Rg32Uint,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
+        }),
+        multiview_mask: None,
+        cache: None,
+    })
+}
+
 impl SceneDrawer {
     /// Compile the pipeline and upload the meshes. `merged_draws` needs a device created
     /// with `Features::CLIP_DISTANCES`.
@@ -302,84 +391,7 @@ impl SceneDrawer {
     /// `Device` when the device rejects the shader or pipeline.
     pub fn new(device: &wgpu::Device, merged_draws: bool) -> Result<SceneDrawer, RenderError> {
         let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let template = include_str!("shader.wgsl");
-        let source = if merged_draws {
-            format!(
-                "enable clip_distances;\n{}",
-                template
-                    .replace("CLIP_FIELD", "@builtin(clip_distances) clip_distances: array<f32, 4>,")
-                    .replace(
-                        "CLIP_ASSIGN",
-                        "out.clip_distances = array<f32, 4>(clip.x - tile_ndc.x * clip.w, tile_ndc.y * clip.w - clip.x, \
-                         clip.y - tile_ndc.z * clip.w, tile_ndc.w * clip.w - clip.y);",
-                    )
-            )
-        } else {
-            template
-                .replace("CLIP_FIELD", "")
-                .replace("CLIP_ASSIGN", "")
-        };
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("circumspect scene shader"),
-            source: wgpu::ShaderSource::Wgsl(source.into()),
-        });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("circumspect scene layout"),
-            bind_group_layouts: &[],
-            immediate_size: 0,
-        });
-        let vertex_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
-        let instance_attributes = wgpu::vertex_attr_array![
-            2 => Float32x4, 3 => Float32x4, 4 => Float32x4, 5 => Float32x4,
-            6 => Float32x4, 7 => Float32x3, 8 => Uint32
-        ];
-        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("circumspect scene pipeline"),
-            layout: Some(&layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_main"),
-                compilation_options: wgpu::PipelineCompilationOptions::default(),
-                buffers: &[
-                    Some(wgpu::VertexBufferLayout {
-                        array_stride: std::mem::size_of::<Vertex>() as u64,
-                        step_mode: wgpu::VertexStepMode::Vertex,
-                        attributes: &vertex_attributes,
-                    }),
-                    Some(wgpu::VertexBufferLayout {
-                        array_stride: std::mem::size_of::<InstanceRaw>() as u64,
-                        step_mode: wgpu::VertexStepMode::Instance,
-                        attributes: &instance_attributes,
-                    }),
-                ],
-            },
-            primitive: wgpu::PrimitiveState {
-                topology: wgpu::PrimitiveTopology::TriangleList,
-                front_face: wgpu::FrontFace::Ccw,
-                cull_mode: Some(wgpu::Face::Back),
-                ..Default::default()
-            },
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: wgpu::TextureFormat::Depth32Float,
-                depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Less),
-                stencil: wgpu::StencilState::default(),
-                bias: wgpu::DepthBiasState::default(),
-            }),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs_main"),
-                compilation_options: wgpu::PipelineCompilationOptions::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: wgpu::TextureFormat::Rg32Uint,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+        let pipeline = create_pipeline(device, merged_draws);
 
         let mut meshes_cpu: Vec<Mesh> = Shape::ALL.iter().map(|&s| Mesh::of_shape(s)).collect();
         meshes_cpu.push(Mesh::cuboid(Vec3::splat(0.5)));
@@ -460,6 +472,8 @@ impl SceneDrawer {
         let per_chunk = layout.views_per_chunk();
         for chunk_start in (0..requests.len()).step_by(per_chunk) {
             let chunk = chunk_start..(chunk_start + per_chunk).min(requests.len());
+            // `kind` both indexes the ranges and selects what to draw.
+            #[allow(clippy::needless_range_loop)]
             for kind in 0..KINDS {
                 for v in chunk.clone() {
                     let start = self.instances.len() as u32;
@@ -591,69 +605,25 @@ impl SceneDrawer {
         }
     }
 
-    /// Render every request with intrinsics `k` into `frames` (resized, reused): one
-    /// submission, one readback.
-    ///
-    /// # Errors
-    /// `EmptyRequest`, `InvalidIntrinsics`, `InvalidPose`, `InvalidScene`,
-    /// `TooManyObjects`, `BatchTooLarge` for bad input (checked before any GPU work);
-    /// `Device`, `Poll`, `Readback` when the device fails.
-    pub fn draw(
-        &mut self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
+    /// Record every chunk's render pass and its copy into the readback buffer.
+    fn encode_chunks(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        layout: &Layout,
+        ranges: &[[Range<u32>; KINDS]],
         k: &Intrinsics,
-        requests: &[RenderRequest<'_>],
-        frames: &mut Frames,
-    ) -> Result<(), RenderError> {
-        if requests.is_empty() {
-            return Err(RenderError::EmptyRequest);
-        }
-        validate_intrinsics(k, self.max_texture_dim)?;
-        let layout = Layout::new(requests.len(), k.width, k.height, self.max_texture_dim);
-        let staging_bytes = layout.chunk_bytes() * u64::from(layout.chunks);
-        if staging_bytes > self.max_buffer_size {
-            return Err(RenderError::BatchTooLarge {
-                views: requests.len(),
-                width: k.width,
-                height: k.height,
-                bytes: staging_bytes,
-                max_bytes: self.max_buffer_size,
-            });
-        }
-        let ranges = self.build_instances(k, requests, &layout)?;
-        let instance_bytes = std::mem::size_of_val(self.instances.as_slice()) as u64;
-        if instance_bytes > self.max_buffer_size {
-            return Err(RenderError::BatchTooLarge {
-                views: requests.len(),
-                width: k.width,
-                height: k.height,
-                bytes: instance_bytes,
-                max_bytes: self.max_buffer_size,
-            });
-        }
-        let (atlas_w, atlas_h) = layout.atlas_size();
-
-        let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let out_of_memory = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
-        self.ensure_atlas(device, atlas_w, atlas_h);
-        self.ensure_buffers(device, instance_bytes, staging_bytes);
+        n_requests: usize,
+    ) {
         let (Some(atlas), Some(instance_buffer), Some(staging)) =
             (&self.atlas, &self.instance_buffer, &self.staging)
         else {
-            return Err(RenderError::Device {
-                operation: "allocating buffers",
-                message: "buffers missing after allocation".into(),
-            });
+            return;
         };
-        queue.write_buffer(instance_buffer, 0, bytemuck::cast_slice(&self.instances));
-        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("circumspect render"),
-        });
+        let (atlas_w, atlas_h) = layout.atlas_size();
         let sky = packed_colour(SKY_RGB, 0);
         let per_chunk = layout.views_per_chunk();
         for chunk in 0..layout.chunks as usize {
-            let views = chunk * per_chunk..((chunk + 1) * per_chunk).min(requests.len());
+            let views = chunk * per_chunk..((chunk + 1) * per_chunk).min(n_requests);
             {
                 let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
                     label: Some("circumspect views"),
@@ -734,6 +704,66 @@ impl SceneDrawer {
                 },
             );
         }
+    }
+
+    /// Render every request with intrinsics `k` into `frames` (resized, reused): one
+    /// submission, one readback.
+    ///
+    /// # Errors
+    /// `EmptyRequest`, `InvalidIntrinsics`, `InvalidPose`, `InvalidScene`,
+    /// `TooManyObjects`, `BatchTooLarge` for bad input (checked before any GPU work);
+    /// `Device`, `Poll`, `Readback` when the device fails.
+    pub fn draw(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        k: &Intrinsics,
+        requests: &[RenderRequest<'_>],
+        frames: &mut Frames,
+    ) -> Result<(), RenderError> {
+        if requests.is_empty() {
+            return Err(RenderError::EmptyRequest);
+        }
+        validate_intrinsics(k, self.max_texture_dim)?;
+        let layout = Layout::new(requests.len(), k.width, k.height, self.max_texture_dim);
+        let staging_bytes = layout.chunk_bytes() * u64::from(layout.chunks);
+        if staging_bytes > self.max_buffer_size {
+            return Err(RenderError::BatchTooLarge {
+                views: requests.len(),
+                width: k.width,
+                height: k.height,
+                bytes: staging_bytes,
+                max_bytes: self.max_buffer_size,
+            });
+        }
+        let ranges = self.build_instances(k, requests, &layout)?;
+        let instance_bytes = std::mem::size_of_val(self.instances.as_slice()) as u64;
+        if instance_bytes > self.max_buffer_size {
+            return Err(RenderError::BatchTooLarge {
+                views: requests.len(),
+                width: k.width,
+                height: k.height,
+                bytes: instance_bytes,
+                max_bytes: self.max_buffer_size,
+            });
+        }
+        let (atlas_w, atlas_h) = layout.atlas_size();
+
+        let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out_of_memory = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        self.ensure_atlas(device, atlas_w, atlas_h);
+        self.ensure_buffers(device, instance_bytes, staging_bytes);
+        let (Some(instance_buffer), Some(staging)) = (&self.instance_buffer, &self.staging) else {
+            return Err(RenderError::Device {
+                operation: "allocating buffers",
+                message: "buffers missing after allocation".into(),
+            });
+        };
+        queue.write_buffer(instance_buffer, 0, bytemuck::cast_slice(&self.instances));
+        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("circumspect render"),
+        });
+        self.encode_chunks(&mut encoder, &layout, &ranges, k, requests.len());
         let submission = queue.submit([encoder.finish()]);
         let (sender, receiver) = mpsc::channel();
         let slice = staging.slice(..staging_bytes);
@@ -781,7 +811,8 @@ impl SceneDrawer {
     }
 }
 
-/// De-tile the mapped atlas rows into `frames`.
+/// De-tile the mapped atlas rows into `frames`, split over the available cores by view
+/// (the rasteriser threads are idle by now).
 fn unpack(data: &[u8], layout: &Layout, count: usize, frames: &mut Frames) {
     let (w, h) = (layout.width as usize, layout.height as usize);
     let n = w * h;
@@ -791,24 +822,68 @@ fn unpack(data: &[u8], layout: &Layout, count: usize, frames: &mut Frames) {
     frames.rgb.resize(3 * n * count, 0);
     frames.depth_m.resize(n * count, 0.0);
     frames.mask.resize(n * count, 0);
-    let bpr = layout.bytes_per_row as usize;
-    for v in 0..count {
-        let (chunk, tx, ty) = layout.tile(v);
-        let base = chunk * layout.chunk_bytes() as usize
-            + ty as usize * h * bpr
-            + tx as usize * w * TEXEL_BYTES as usize;
-        let rgb = &mut frames.rgb[3 * n * v..3 * n * (v + 1)];
-        let depth = &mut frames.depth_m[n * v..n * (v + 1)];
-        let mask = &mut frames.mask[n * v..n * (v + 1)];
-        for y in 0..h {
-            let row = &data[base + y * bpr..base + y * bpr + w * TEXEL_BYTES as usize];
-            for (x, texel) in row.chunks_exact(TEXEL_BYTES as usize).enumerate() {
-                let i = y * w + x;
-                let depth_bits = u32::from_le_bytes([texel[0], texel[1], texel[2], texel[3]]);
-                depth[i] = f32::from_bits(depth_bits);
-                rgb[3 * i..3 * i + 3].copy_from_slice(&texel[4..7]);
-                mask[i] = texel[7];
+    let threads = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    let views_per_thread = count.div_ceil(threads.min(count).max(1));
+    let parts = frames
+        .rgb
+        .chunks_mut(3 * n * views_per_thread)
+        .zip(frames.depth_m.chunks_mut(n * views_per_thread))
+        .zip(frames.mask.chunks_mut(n * views_per_thread))
+        .enumerate();
+    std::thread::scope(|scope| {
+        for (part, ((rgb, depth), mask)) in parts {
+            let first = part * views_per_thread;
+            let mut work = move || {
+                for (k, ((rgb, depth), mask)) in rgb
+                    .chunks_exact_mut(3 * n)
+                    .zip(depth.chunks_exact_mut(n))
+                    .zip(mask.chunks_exact_mut(n))
+                    .enumerate()
+                {
+                    unpack_view(data, layout, first + k, rgb, depth, mask);
+                }
+            };
+            if part == 0 {
+                // The calling thread takes the first share itself.
+                work();
+            } else {
+                scope.spawn(work);
             }
+        }
+    });
+}
+
+fn unpack_view(
+    data: &[u8],
+    layout: &Layout,
+    v: usize,
+    rgb: &mut [u8],
+    depth: &mut [f32],
+    mask: &mut [u8],
+) {
+    let (w, h) = (layout.width as usize, layout.height as usize);
+    let bpr = layout.bytes_per_row as usize;
+    let (chunk, tx, ty) = layout.tile(v);
+    let base = chunk * layout.chunk_bytes() as usize
+        + ty as usize * h * bpr
+        + tx as usize * w * TEXEL_BYTES as usize;
+    for y in 0..h {
+        let start = base + y * bpr;
+        let row = &data[start..start + w * TEXEL_BYTES as usize];
+        let depth_row = &mut depth[y * w..(y + 1) * w];
+        let rgb_row = &mut rgb[3 * y * w..3 * (y + 1) * w];
+        let mask_row = &mut mask[y * w..(y + 1) * w];
+        for (((texel, z), c), m) in row
+            .chunks_exact(TEXEL_BYTES as usize)
+            .zip(depth_row.iter_mut())
+            .zip(rgb_row.chunks_exact_mut(3))
+            .zip(mask_row.iter_mut())
+        {
+            *z = f32::from_le_bytes([texel[0], texel[1], texel[2], texel[3]]);
+            c[0] = texel[4];
+            c[1] = texel[5];
+            c[2] = texel[6];
+            *m = texel[7];
         }
     }
 }
