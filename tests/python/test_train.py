@@ -144,7 +144,7 @@ def random_frame(
 
     out = HeadOutputs(
         embedding=t(batch, 8),
-        count=t(batch, m + 1),
+        count_logits=t(batch, m + 1),
         exists=t(batch),
         locate=t(batch, 3),
         on_top=t(batch, 1 + NUM_SHAPES * NUM_COLOURS),
@@ -178,7 +178,7 @@ def frame_labels_from(labels: dict) -> streams.FrameLabels:
     batch = labels["count"].shape[0]
     zeros2 = torch.zeros(batch, 2, dtype=torch.int64)
     return streams.FrameLabels(
-        count=torch.as_tensor(labels["count"]),
+        n_objects=torch.as_tensor(labels["count"]),
         object_shape=torch.as_tensor(labels["object_shape"]),
         object_colour=torch.as_tensor(labels["object_colour"]),
         object_position=torch.as_tensor(labels["object_position"]),

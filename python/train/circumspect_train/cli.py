@@ -50,7 +50,7 @@ def build_parser(cls: type, description: str) -> argparse.ArgumentParser:
         flag = "--" + f.name.replace("_", "-")
         kind, optional = _scalar_type(hints[f.name])
         help_text = docs.get(f.name, "")
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
         if kind is bool:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default, help=help_text)
         elif typing.get_origin(kind) is tuple:

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from circumspect_train import checkpoint, streams
 from circumspect_train.cli import parse
 from circumspect_train.envs import frame_tensor, make_env
-from circumspect_train.model import SceneModel
+from circumspect_train.model import HeadOutputs, LstmState, SceneModel
 from circumspect_train.plots import plot_success
 
 POLICIES = ("random", "static+1", "static+2", "static+5", "greedy", "oracle")
@@ -71,10 +71,10 @@ def _static_move(policy: str) -> int:
 
 def choose_actions(
     policy: str,
-    out: Any,
-    env: Any,
+    out: HeadOutputs,
+    env: cs.BatchEnv,
     model: SceneModel,
-    state: Any,
+    state: LstmState,
     rng: np.random.Generator,
     device: torch.device,
 ) -> np.ndarray:
@@ -103,7 +103,14 @@ def choose_actions(
 
 @torch.no_grad()
 def evaluate_policy(
-    model: SceneModel, env: Any, policy: str, rounds: int, seed: int, tau: float, device: torch.device, progress: bool
+    model: SceneModel,
+    env: cs.BatchEnv,
+    policy: str,
+    rounds: int,
+    seed: int,
+    tau: float,
+    device: torch.device,
+    progress: bool,
 ) -> dict[str, Any]:
     """Per-frame success rate, δ and stream metrics of ``policy`` over ``rounds`` batches."""
     model.eval()

@@ -97,7 +97,7 @@ class HeadOutputs(NamedTuple):
 
     embedding: torch.Tensor
     """[B, E] scene embedding s_i."""
-    count: torch.Tensor
+    count_logits: torch.Tensor
     """[B, M+1] logits over 0..M objects."""
     exists: torch.Tensor
     """[B] logit that the queried object is present."""
@@ -220,7 +220,7 @@ class SceneModel(nn.Module):
         enum = self.enumerate_head(s)
         return HeadOutputs(
             embedding=s,
-            count=self.count_head(s),
+            count_logits=self.count_head(s),
             exists=self.exists_head(with_query(queries.exists)).squeeze(1),
             locate=self.locate_head(with_query(queries.locate)),
             on_top=self.on_top_head(with_query(queries.on_top)),

@@ -24,8 +24,8 @@ STREAMS = ("enumerate", "count", "exists", "locate", "on_top", "below_shape", "s
 class FrameLabels(NamedTuple):
     """The labels of one frame of a batch of B envs, as tensors on the model's device."""
 
-    count: torch.Tensor
-    """[B] int64 number of objects."""
+    n_objects: torch.Tensor
+    """[B] int64 number of objects (the count stream's answer)."""
     object_shape: torch.Tensor
     """[B, M] int64, -1 padding."""
     object_colour: torch.Tensor
@@ -61,7 +61,7 @@ def frame_labels(labels: dict[str, np.ndarray], resolution: tuple[int, int], dev
     uv = (uv / torch.tensor([width, height], dtype=torch.float32, device=device)) - 0.5
     uv = torch.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
     return FrameLabels(
-        count=t("count", torch.int64),
+        n_objects=t("count", torch.int64),
         object_shape=t("object_shape", torch.int64),
         object_colour=t("object_colour", torch.int64),
         object_position=t("object_position", torch.float32),
@@ -142,7 +142,7 @@ def stream_losses(out: HeadOutputs, lab: FrameLabels) -> dict[str, torch.Tensor]
     screen_uv = (out.screen_uv - lab.screen_uv).abs().sum(dim=1) * visible
     return {
         "enumerate": enumerate_loss(out, lab),
-        "count": F.cross_entropy(out.count, lab.count, reduction="none"),
+        "count": F.cross_entropy(out.count_logits, lab.n_objects, reduction="none"),
         "exists": F.binary_cross_entropy_with_logits(out.exists, lab.exists_answer, reduction="none"),
         "locate": (out.locate - lab.locate_answer).abs().sum(dim=1),
         "on_top": F.cross_entropy(out.on_top, lab.on_top_class, reduction="none"),
@@ -195,7 +195,7 @@ def stream_metrics(out: HeadOutputs, lab: FrameLabels, resolution: tuple[int, in
         scale = out.screen_uv.new_tensor(resolution)
         uv_err = ((out.screen_uv - lab.screen_uv) * scale).norm(dim=1)
         metrics = {
-            "count_acc": out.count.argmax(dim=1) == lab.count,
+            "count_acc": out.count_logits.argmax(dim=1) == lab.n_objects,
             "exists_acc": (out.exists > 0) == (lab.exists_answer > 0.5),
             "locate_err_m": (out.locate - lab.locate_answer).norm(dim=1),
             "on_top_acc": out.on_top.argmax(dim=1) == lab.on_top_class,

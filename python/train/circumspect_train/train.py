@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import circumspect as cs
 import numpy as np
 import torch
 from torch import distributed as dist
@@ -182,7 +183,7 @@ def set_rng_states(states: dict[str, Any], action_rng: torch.Generator) -> None:
 def run_episode(
     net: torch.nn.Module,
     model: SceneModel,
-    env: Any,
+    env: cs.BatchEnv,
     obs_labels: tuple[dict[str, Any], dict[str, Any]],
     eps: float,
     action_rng: torch.Generator,
