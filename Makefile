@@ -1,0 +1,101 @@
+# circumspect: one entry point for setting up, testing and running everything.
+#
+#   make demo   system packages, .venv, wheel, training package, then the small experiment
+#   make test   the same setup, then every Rust and Python test
+#
+# Every target installs only what is missing and can be re-run.
+
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+VENV    ?= .venv
+PY      := $(VENV)/bin/python
+PIP     := $(VENV)/bin/pip
+SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+SYSPKGS := mesa-vulkan-drivers libvulkan1 libegl1 libgl1-mesa-dri libegl-mesa0
+CARGO   ?= cargo
+RESULTS ?= results
+
+RUST_SOURCES := Cargo.toml Cargo.lock $(shell find crates src -name '*.rs' -o -name Cargo.toml 2>/dev/null)
+PY_SOURCES   := pyproject.toml $(shell find python/circumspect -type f 2>/dev/null)
+TRAIN_SOURCES := $(shell find python/train -type f -name '*.py' -o -name pyproject.toml 2>/dev/null)
+
+.PHONY: help demo test sysdeps venv wheel train-pkg rust-test py-test stubtest lint \
+        bench bench-python clean
+
+help:
+	@echo "make demo    set everything up and run the small end-to-end experiment"
+	@echo "make test    set everything up and run every test"
+	@echo "make bench   Rust benches (settle, render, assignment, step)"
+	@echo "make bench-python  the Python-side benchmark script"
+
+# --- system packages --------------------------------------------------------------------
+sysdeps: .stamps/sysdeps
+.stamps/sysdeps:
+	@mkdir -p .stamps
+	@missing=$$(for p in $(SYSPKGS); do dpkg-query -W -f='$${Status}\n' $$p 2>/dev/null | grep -q 'install ok installed' || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+	  echo "installing system packages: $$missing"; \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
+	fi
+	@touch $@
+
+# --- Python environment -----------------------------------------------------------------
+venv: .stamps/venv
+.stamps/venv: requirements-dev.txt
+	@mkdir -p .stamps
+	@[ -x $(PY) ] || python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q -r requirements-dev.txt
+	@touch $@
+
+# The wheel, built with maturin (release) and installed into .venv.
+wheel: .stamps/wheel
+.stamps/wheel: .stamps/venv $(RUST_SOURCES) $(PY_SOURCES)
+	rm -rf target/wheels
+	$(VENV)/bin/maturin build --release --quiet -o target/wheels
+	$(PIP) install -q --no-deps --force-reinstall target/wheels/*.whl
+	@touch $@
+
+train-pkg: .stamps/train
+.stamps/train: .stamps/wheel $(TRAIN_SOURCES)
+	$(PIP) install -q --no-deps -e python/train
+	@touch $@
+
+# --- tests ------------------------------------------------------------------------------
+test: sysdeps venv
+	$(MAKE) rust-test
+	$(MAKE) py-test
+
+rust-test: sysdeps
+	$(CARGO) test --release --workspace --exclude circumspect-pybind
+
+py-test: .stamps/train
+	cd tests/python && ../../$(PY) -m pytest -q
+	$(MAKE) stubtest
+
+stubtest: .stamps/wheel
+	cd /tmp && $(abspath $(PY)) -m mypy.stubtest circumspect._core --allowlist $(abspath python/stubtest-allowlist.txt)
+
+lint: venv
+	$(CARGO) fmt --all -- --check
+	$(VENV)/bin/ruff check python tests benches
+
+# --- the experiment ---------------------------------------------------------------------
+demo: sysdeps venv
+	$(MAKE) .stamps/train
+	$(CARGO) build --release --bin circumspect
+	./target/release/circumspect info
+	./target/release/circumspect render --setup occluder --seed 0 --index 0 --out $(RESULTS)/contact-sheets/occluder
+	./target/release/circumspect render --setup plain --seed 0 --index 0 --out $(RESULTS)/contact-sheets/plain
+	$(VENV)/bin/circumspect-demo --out $(RESULTS)
+
+# --- benchmarks -------------------------------------------------------------------------
+bench: sysdeps
+	$(CARGO) bench --bench settle --bench render --bench assignment --bench step
+
+bench-python: .stamps/wheel
+	$(PY) benches/python_bench.py
+
+clean:
+	rm -rf .stamps target/wheels $(RESULTS)

@@ -1,0 +1,98 @@
+//! `FrameSource`: where an episode's scenes and frames come from.
+//!
+//! `LiveSource` generates scenes with the scene crate and renders the requested views with
+//! the render crate; a dataset source reads both from dumped shards. `BatchEnv` sees only
+//! this trait, so both give the same episodes.
+
+use std::sync::Arc;
+
+use circumspect_render::{Backend, Frames, RenderRequest, Renderer};
+use circumspect_scene::{generate_scenes, CameraRig, Scene, SceneConfig};
+
+use crate::error::EpisodeError;
+
+/// Scenes by index and frames of (scene, view) pairs.
+pub trait FrameSource: Send {
+    /// Scenes `indices` of generator `seed` under `config`, in order.
+    ///
+    /// # Errors
+    /// When a scene cannot be produced (generation failure, missing or corrupt data).
+    fn scenes(
+        &mut self,
+        config: &SceneConfig,
+        seed: u64,
+        indices: &[u64],
+    ) -> Result<Vec<Arc<Scene>>, EpisodeError>;
+
+    /// The frames of `views[k] = (scene, view index)` in one batch.
+    ///
+    /// # Errors
+    /// When rendering or reading fails.
+    fn frames(&mut self, rig: &CameraRig, views: &[(&Scene, usize)]) -> Result<Frames, EpisodeError>;
+
+    /// One line saying what this source is (adapter, or dataset directory).
+    fn describe(&self) -> String;
+}
+
+/// Scenes generated on demand, frames rendered live (only the views that are asked for).
+pub struct LiveSource {
+    renderer: Renderer,
+}
+
+impl LiveSource {
+    /// A live source on a renderer of the given backend.
+    ///
+    /// # Errors
+    /// `Render` when no adapter is available.
+    pub fn new(backend: Backend) -> Result<Self, EpisodeError> {
+        Ok(Self::from_renderer(Renderer::new(backend)?))
+    }
+
+    /// A live source on an existing renderer.
+    #[must_use]
+    pub fn from_renderer(renderer: Renderer) -> Self {
+        Self { renderer }
+    }
+
+    /// The renderer.
+    #[must_use]
+    pub fn renderer(&self) -> &Renderer {
+        &self.renderer
+    }
+}
+
+impl FrameSource for LiveSource {
+    fn scenes(
+        &mut self,
+        config: &SceneConfig,
+        seed: u64,
+        indices: &[u64],
+    ) -> Result<Vec<Arc<Scene>>, EpisodeError> {
+        generate_scenes(config, seed, indices)?
+            .into_iter()
+            .map(|s| s.map(Arc::new).map_err(EpisodeError::from))
+            .collect()
+    }
+
+    fn frames(&mut self, rig: &CameraRig, views: &[(&Scene, usize)]) -> Result<Frames, EpisodeError> {
+        let requests = views
+            .iter()
+            .map(|&(scene, view)| {
+                let pose = rig.views.get(view).ok_or(EpisodeError::InvalidArgument {
+                    name: "view",
+                    reason: format!("view {view} is outside the rig of {} views", rig.views.len()),
+                })?;
+                Ok(RenderRequest {
+                    scene,
+                    world_from_camera: pose.world_from_camera,
+                })
+            })
+            .collect::<Result<Vec<_>, EpisodeError>>()?;
+        Ok(self.renderer.render(&rig.intrinsics, &requests)?)
+    }
+
+    fn describe(&self) -> String {
+        let info = self.renderer.adapter_info();
+        format!("live rendering on {} ({})", info.name, info.backend)
+    }
+}
