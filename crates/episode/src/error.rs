@@ -67,4 +67,34 @@ pub enum EpisodeError {
         /// The bad value, widened to f64.
         value: f64,
     },
+
+    /// An action index outside the action set.
+    #[error("action {action} of env {env} is out of range: the action set has {n_actions} actions (valid: 0..{n_actions})")]
+    InvalidAction {
+        /// The env.
+        env: usize,
+        /// The action as given.
+        action: i64,
+        /// Size of the action set.
+        n_actions: usize,
+    },
+
+    /// `step` after the episode showed all its frames.
+    #[error("the episode is over: it already showed all {steps} frames; call reset()")]
+    EpisodeOver {
+        /// Frames per episode.
+        steps: usize,
+    },
+
+    /// `step` or `peek` before the first `reset`.
+    #[error("call reset() before step()")]
+    NotReset,
+
+    /// Scene generation failed (includes invalid scene configs).
+    #[error(transparent)]
+    Scene(#[from] circumspect_scene::SceneError),
+
+    /// Rendering failed.
+    #[error(transparent)]
+    Render(#[from] circumspect_render::RenderError),
 }

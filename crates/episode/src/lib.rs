@@ -5,7 +5,11 @@ pub use assignment::{
     linear_sum_assignment_with, Assignment, BatchAssignment, CostScalar, LsapSolver, Objective,
     Parallelism,
 };
+pub use batch_env::{BatchEnv, EnvConfig, Move, Split, StepOutput, TEST_FIRST_INDEX};
 pub use error::EpisodeError;
+pub use frame_source::{FrameSource, LiveSource};
+pub use queries::Queries;
+pub use step_labels::StepLabels;
 pub use returns::{mc_returns, rewards};
 pub use success::{
     match_counts, match_counts_batch, success_rate, success_rate_batch, MatchCounts, ObjectGuess,
@@ -13,6 +17,10 @@ pub use success::{
 };
 
 mod assignment;
+mod batch_env;
 mod error;
+mod frame_source;
+mod queries;
 mod returns;
+mod step_labels;
 mod success;

@@ -13,7 +13,7 @@ pub use error::SceneError;
 pub use labels::{ObjectViewLabel, ViewLabels};
 pub use rng::SceneRng;
 pub use scene::{generate_scene, generate_scenes, Occluder, Scene, SceneObject};
-pub use scene_config::{SceneConfig, Setup};
+pub use scene_config::{SceneConfig, Setup, FIELD_NAMES};
 
 /// Re-export of the math types used in the public API (glam via rapier's `glamx`).
 pub use rapier3d::glamx::{Mat3, Mat4, Quat, Vec2, Vec3};

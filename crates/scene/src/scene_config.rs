@@ -5,6 +5,26 @@ use serde::{Deserialize, Serialize};
 use crate::catalog::{Colour, Shape};
 use crate::error::SceneError;
 
+/// Every field name of [`SceneConfig`], as in JSON, Python and (with `-` for `_`) the CLI.
+pub const FIELD_NAMES: [&str; 16] = [
+    "setup",
+    "min_objects",
+    "max_objects",
+    "stack_prob",
+    "area_radius_m",
+    "size_jitter",
+    "object_size_m",
+    "occluder_size_m",
+    "shapes",
+    "colours",
+    "n_views",
+    "ring_radius_m",
+    "ring_height_m",
+    "elevations_deg",
+    "fov_y_deg",
+    "resolution",
+];
+
 /// The two scene setups of the paper.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -132,8 +152,41 @@ impl SceneConfig {
     /// # Errors
     /// `InvalidConfig` naming the field for malformed JSON, unknown fields or bad values.
     pub fn from_json(text: &str) -> Result<Self, SceneError> {
-        let config: SceneConfig =
-            serde_json::from_str(text).map_err(|e| invalid("config", e.to_string()))?;
+        let value: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| invalid("config", format!("not JSON: {e}")))?;
+        Self::from_json_value(value)
+    }
+
+    /// As [`SceneConfig::from_json`], from a parsed JSON value.
+    ///
+    /// # Errors
+    /// `InvalidConfig` naming the field.
+    pub fn from_json_value(value: serde_json::Value) -> Result<Self, SceneError> {
+        let serde_json::Value::Object(map) = value else {
+            return Err(invalid("config", "expected a JSON object of SceneConfig fields"));
+        };
+        let defaults = serde_json::to_value(SceneConfig::default())
+            .map_err(|e| invalid("config", e.to_string()))?;
+        let known: Vec<String> = match &defaults {
+            serde_json::Value::Object(d) => d.keys().cloned().collect(),
+            _ => Vec::new(),
+        };
+        // Deserialise field by field, so that a type error names its field.
+        for (key, v) in &map {
+            let Some(field) = known.iter().find(|k| *k == key) else {
+                return Err(SceneError::InvalidConfig {
+                    field: "config",
+                    reason: format!("unknown field `{key}`; known fields: {}", known.join(", ")),
+                });
+            };
+            let one = serde_json::json!({ field.as_str(): v });
+            if let Err(e) = serde_json::from_value::<SceneConfig>(one) {
+                let name = FIELD_NAMES.iter().find(|n| **n == field.as_str()).copied().unwrap_or("config");
+                return Err(invalid(name, e.to_string()));
+            }
+        }
+        let config: SceneConfig = serde_json::from_value(serde_json::Value::Object(map))
+            .map_err(|e| invalid("config", e.to_string()))?;
         config.validate()?;
         Ok(config)
     }
@@ -460,5 +513,13 @@ mod tests {
         );
         let err = SceneConfig::from_json(r#"{"n_veiws": 3}"#).unwrap_err();
         assert!(err.to_string().contains("n_veiws"), "{err}");
+        let err = SceneConfig::from_json(r#"{"n_views": "many"}"#).unwrap_err();
+        assert!(matches!(err, SceneError::InvalidConfig { field: "n_views", .. }), "{err}");
+        let err = SceneConfig::from_json(r#"{"setup": "spiral"}"#).unwrap_err();
+        assert!(matches!(err, SceneError::InvalidConfig { field: "setup", .. }), "{err}");
+        let err = SceneConfig::from_json("[1, 2]").unwrap_err();
+        assert!(matches!(err, SceneError::InvalidConfig { field: "config", .. }), "{err}");
+        let defaults = serde_json::to_value(SceneConfig::default()).unwrap();
+        assert_eq!(defaults.as_object().unwrap().len(), FIELD_NAMES.len());
     }
 }
