@@ -85,12 +85,7 @@ impl ConfigArgs {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .with_context(|| format!("--config: cannot read {}", path.display()))?;
-                serde_json::from_str::<SceneConfig>(&text).with_context(|| {
-                    format!(
-                        "--config: {} is not a SceneConfig JSON object",
-                        path.display()
-                    )
-                })?
+                SceneConfig::from_json(&text).with_context(|| format!("--config {}", path.display()))?
             }
             None => SceneConfig::default(),
         };
