@@ -96,3 +96,22 @@ impl FrameSource for LiveSource {
         format!("live rendering on {} ({})", info.name, info.backend)
     }
 }
+
+impl<S: FrameSource + ?Sized> FrameSource for Box<S> {
+    fn scenes(
+        &mut self,
+        config: &SceneConfig,
+        seed: u64,
+        indices: &[u64],
+    ) -> Result<Vec<Arc<Scene>>, EpisodeError> {
+        (**self).scenes(config, seed, indices)
+    }
+
+    fn frames(&mut self, rig: &CameraRig, views: &[(&Scene, usize)]) -> Result<Frames, EpisodeError> {
+        (**self).frames(rig, views)
+    }
+
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+}

@@ -1,0 +1,265 @@
+//! `BatchEnv`: batched episodes with numpy observations and labels.
+
+use std::sync::Mutex;
+
+use circumspect_episode::{BatchEnv, EnvConfig, FrameSource, LiveSource, Move, Split, StepLabels, StepOutput};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyTuple};
+
+use crate::arrays::{as_array_or, shape_of, slice_of, to_numpy};
+use crate::errors::{error, IntoPyErr, Kind};
+use crate::py_render::{backend_of, frames_dict};
+use crate::py_scene::{PyScene, PySceneConfig};
+
+type DynEnv = BatchEnv<Box<dyn FrameSource>>;
+
+/// `num_envs` active-vision episodes stepped together.
+///
+/// `BatchEnv(num_envs, config=SceneConfig(), steps=14, actions=(-5, -2, -1, 0, 1, 2, 5),
+/// seed=0, split="train", source="live", backend=None)`. Actions are ring moves (ints) or,
+/// with several elevation rings, `(d_azimuth, d_ring)` pairs. `source` is "live" (render on
+/// demand) or a dataset directory written by `circumspect dump`.
+///
+/// `reset(seed=None)`, `step(actions)` and `peek(actions)` return `(obs, labels)`: `obs` =
+/// `{"rgb": uint8 [B,H,W,3], "depth": float32 [B,H,W], "mask": uint8 [B,H,W]}`, `labels` =
+/// dict of numpy arrays (see `circumspect.LABEL_KEYS`) plus `frame` (int) and `done` (bool).
+/// Each call renders all envs' views in one batch and releases the GIL meanwhile.
+#[pyclass(name = "BatchEnv", module = "circumspect._core", frozen)]
+pub struct PyBatchEnv {
+    inner: Mutex<DynEnv>,
+    config: circumspect_scene::SceneConfig,
+    env_config: EnvConfig,
+    source_info: String,
+}
+
+fn parse_moves(actions: &Bound<'_, PyAny>) -> PyResult<Vec<Move>> {
+    let items: Vec<Bound<'_, PyAny>> = actions
+        .try_iter()
+        .map_err(|_| error(Kind::Input, "`actions` must be a sequence of ints or (d_azimuth, d_ring) pairs"))?
+        .collect::<PyResult<_>>()?;
+    items
+        .iter()
+        .enumerate()
+        .map(|(i, item)| {
+            if let Ok(d) = item.extract::<i64>() {
+                return Ok(Move { d_azimuth: d, d_ring: 0 });
+            }
+            item.extract::<(i64, i64)>()
+                .map(|(d_azimuth, d_ring)| Move { d_azimuth, d_ring })
+                .map_err(|_| {
+                    error(
+                        Kind::Input,
+                        format!("`actions[{i}]` must be an int or a (d_azimuth, d_ring) pair of ints"),
+                    )
+                })
+        })
+        .collect()
+}
+
+fn labels_dict<'py>(py: Python<'py>, labels: StepLabels, frame: usize, done: bool) -> PyResult<Bound<'py, PyDict>> {
+    let b = labels.num_envs;
+    let m = labels.max_objects;
+    let d = PyDict::new(py);
+    d.set_item("view", to_numpy(py, labels.view, &[b])?)?;
+    d.set_item("count", to_numpy(py, labels.count, &[b])?)?;
+    d.set_item("object_shape", to_numpy(py, labels.object_shape, &[b, m])?)?;
+    d.set_item("object_colour", to_numpy(py, labels.object_colour, &[b, m])?)?;
+    d.set_item("object_position", to_numpy(py, labels.object_position, &[b, m, 3])?)?;
+    d.set_item("object_uv", to_numpy(py, labels.object_uv, &[b, m, 2])?)?;
+    d.set_item("object_in_frame", to_numpy(py, labels.object_in_frame, &[b, m])?)?;
+    d.set_item("object_visible_pixels", to_numpy(py, labels.object_visible_pixels, &[b, m])?)?;
+    d.set_item("exists_query", to_numpy(py, labels.exists_query, &[b, 2])?)?;
+    d.set_item("exists_answer", to_numpy(py, labels.exists_answer, &[b])?)?;
+    d.set_item("locate_query", to_numpy(py, labels.locate_query, &[b, 2])?)?;
+    d.set_item("locate_answer", to_numpy(py, labels.locate_answer, &[b, 3])?)?;
+    d.set_item("on_top_query", to_numpy(py, labels.on_top_query, &[b, 2])?)?;
+    d.set_item("on_top_answer", to_numpy(py, labels.on_top_answer, &[b, 2])?)?;
+    d.set_item("below_shape_query", to_numpy(py, labels.below_shape_query, &[b, 2])?)?;
+    d.set_item("below_shape_answer", to_numpy(py, labels.below_shape_answer, &[b])?)?;
+    d.set_item("screen_query", to_numpy(py, labels.screen_query, &[b, 2])?)?;
+    d.set_item("screen_uv", to_numpy(py, labels.screen_uv, &[b, 2])?)?;
+    d.set_item("screen_visible", to_numpy(py, labels.screen_visible, &[b])?)?;
+    d.set_item("frame", frame)?;
+    d.set_item("done", done)?;
+    Ok(d)
+}
+
+fn output<'py>(py: Python<'py>, out: StepOutput) -> PyResult<Bound<'py, PyTuple>> {
+    let obs = frames_dict(py, out.frames)?;
+    let labels = labels_dict(py, out.labels, out.frame, out.done)?;
+    PyTuple::new(py, [obs.into_any(), labels.into_any()])
+}
+
+impl PyBatchEnv {
+    fn actions_of(&self, actions: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
+        let array = as_array_or::<i64>(actions, "actions", "iu", "int64", Kind::Action)?;
+        let shape = shape_of(&array);
+        if shape.as_slice() != [self.env_config.num_envs] {
+            return Err(error(
+                Kind::Action,
+                format!(
+                    "`actions` must have shape [{}] (one action index per env), got {shape:?}",
+                    self.env_config.num_envs
+                ),
+            ));
+        }
+        let n = self.env_config.actions.len();
+        slice_of(&array, "actions")?
+            .iter()
+            .enumerate()
+            .map(|(env, &a)| {
+                usize::try_from(a).ok().filter(|&a| a < n).ok_or_else(|| {
+                    error(
+                        Kind::Action,
+                        format!("action {a} of env {env} is out of range: valid actions are 0..{n}"),
+                    )
+                })
+            })
+            .collect()
+    }
+
+    fn with_env<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut DynEnv) -> T + Send) -> PyResult<T> {
+        py.detach(|| self.inner.lock().ok().map(|mut env| f(&mut env)))
+            .ok_or_else(|| error(Kind::EpisodeState, "the env was poisoned by an earlier failure"))
+    }
+}
+
+#[pymethods]
+impl PyBatchEnv {
+    #[new]
+    #[pyo3(signature = (num_envs, config = None, steps = 14, actions = None, seed = 0, split = "train", source = "live", backend = None))]
+    #[allow(clippy::too_many_arguments)] // mirrors the documented Python signature
+    fn new(
+        py: Python<'_>,
+        num_envs: usize,
+        config: Option<PySceneConfig>,
+        steps: usize,
+        actions: Option<&Bound<'_, PyAny>>,
+        seed: u64,
+        split: &str,
+        source: &Bound<'_, PyAny>,
+        backend: Option<&str>,
+    ) -> PyResult<Self> {
+        let config = config.map(|c| c.inner).unwrap_or_default();
+        let mut env_config = EnvConfig {
+            num_envs,
+            steps,
+            seed,
+            split: Split::from_name(split).py()?,
+            ..EnvConfig::default()
+        };
+        if let Some(actions) = actions {
+            env_config.actions = parse_moves(actions)?;
+        }
+        let source_name: String = source.str()?.extract()?;
+        let backend = backend_of(backend)?;
+        let frame_source: Box<dyn FrameSource> = if source_name == "live" {
+            Box::new(py.detach(|| LiveSource::new(backend)).py()?)
+        } else {
+            crate::dataset::open_source(py, &source_name, &config)?
+        };
+        let source_info = frame_source.describe();
+        let env = BatchEnv::new(config.clone(), env_config.clone(), frame_source).py()?;
+        Ok(Self {
+            inner: Mutex::new(env),
+            config,
+            env_config,
+            source_info,
+        })
+    }
+
+    /// Start new episodes (optionally re-seeding the scene sequence) → `(obs, labels)`.
+    #[pyo3(signature = (seed = None))]
+    fn reset<'py>(&self, py: Python<'py>, seed: Option<u64>) -> PyResult<Bound<'py, PyTuple>> {
+        let out = self.with_env(py, |env| env.reset(seed))?.py()?;
+        output(py, out)
+    }
+
+    /// Apply one action index per env → `(obs, labels)`. Out-of-range or mis-shaped actions
+    /// raise `ActionError`; stepping past the last frame raises `EpisodeStateError`.
+    fn step<'py>(&self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+        let actions = self.actions_of(actions)?;
+        let out = self.with_env(py, |env| env.step(&actions))?.py()?;
+        output(py, out)
+    }
+
+    /// What `step(actions)` would observe, without moving → `(obs, labels)`.
+    fn peek<'py>(&self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+        let actions = self.actions_of(actions)?;
+        let out = self.with_env(py, |env| env.peek(&actions))?.py()?;
+        output(py, out)
+    }
+
+    /// The scenes of the current episodes.
+    fn scenes(&self, py: Python<'_>) -> PyResult<Vec<PyScene>> {
+        let scenes = self.with_env(py, |env| env.scenes())?;
+        Ok(scenes
+            .into_iter()
+            .map(|scene| PyScene {
+                scene,
+                config: self.config.clone(),
+            })
+            .collect())
+    }
+
+    /// Current view of each env.
+    fn views(&self, py: Python<'_>) -> PyResult<Vec<usize>> {
+        self.with_env(py, |env| env.views())
+    }
+
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.env_config.num_envs
+    }
+    #[getter]
+    fn steps(&self) -> usize {
+        self.env_config.steps
+    }
+    #[getter]
+    fn n_actions(&self) -> usize {
+        self.env_config.actions.len()
+    }
+    /// The action set: ints for one ring, `(d_azimuth, d_ring)` pairs otherwise.
+    #[getter]
+    fn actions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        if self.config.n_rings() == 1 {
+            PyTuple::new(py, self.env_config.actions.iter().map(|m| m.d_azimuth))
+        } else {
+            PyTuple::new(py, self.env_config.actions.iter().map(|m| (m.d_azimuth, m.d_ring)))
+        }
+    }
+    #[getter]
+    fn max_objects(&self) -> usize {
+        self.config.max_objects
+    }
+    #[getter]
+    fn resolution(&self) -> (u32, u32) {
+        (self.config.resolution[0], self.config.resolution[1])
+    }
+    #[getter]
+    fn seed(&self) -> u64 {
+        self.env_config.seed
+    }
+    #[getter]
+    fn split(&self) -> &'static str {
+        match self.env_config.split {
+            Split::Train => "train",
+            Split::Test => "test",
+        }
+    }
+    #[getter]
+    fn config(&self) -> PySceneConfig {
+        PySceneConfig {
+            inner: self.config.clone(),
+        }
+    }
+    /// What the frames come from (adapter or dataset directory).
+    #[getter]
+    fn source_info(&self) -> String {
+        self.source_info.clone()
+    }
+    /// Frame number of the current episodes (0 after reset).
+    fn frame(&self, py: Python<'_>) -> PyResult<usize> {
+        self.with_env(py, |env| env.frame())
+    }
+}
