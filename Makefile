@@ -71,7 +71,7 @@ rust-test: sysdeps
 	$(CARGO) test --release --workspace --exclude circumspect-pybind
 
 py-test: .stamps/train
-	cd tests/python && ../../$(PY) -m pytest -q
+	$(PY) -m pytest -q tests/python
 	$(MAKE) stubtest
 
 stubtest: .stamps/wheel

@@ -7,9 +7,9 @@ use pyo3::prelude::*;
 use crate::errors::{error, Kind};
 
 /// Open a dump directory as a frame source.
-pub fn open_source(_py: Python<'_>, directory: &str, _config: &SceneConfig) -> PyResult<Box<dyn FrameSource>> {
+pub fn open_source(_py: Python<'_>, directory: &std::path::Path, _config: &SceneConfig) -> PyResult<Box<dyn FrameSource>> {
     Err(error(
         Kind::Dataset,
-        format!("source `{directory}`: dataset sources are not available in this build; use source=\"live\""),
+        format!("source `{}`: dataset sources are not available in this build; use source=\"live\"", directory.display()),
     ))
 }

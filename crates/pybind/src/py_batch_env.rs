@@ -127,20 +127,20 @@ impl PyBatchEnv {
 #[pymethods]
 impl PyBatchEnv {
     #[new]
-    #[pyo3(signature = (num_envs, config = None, steps = 14, actions = None, seed = 0, split = "train", source = "live", backend = None))]
+    #[pyo3(signature = (num_envs, config = None, steps = 14, actions = None, seed = 0, split = "train", source = std::path::PathBuf::from("live"), backend = None))]
     #[allow(clippy::too_many_arguments)] // mirrors the documented Python signature
     fn new(
         py: Python<'_>,
         num_envs: usize,
-        config: Option<PySceneConfig>,
+        config: Option<&Bound<'_, PySceneConfig>>,
         steps: usize,
         actions: Option<&Bound<'_, PyAny>>,
         seed: u64,
         split: &str,
-        source: &Bound<'_, PyAny>,
+        source: std::path::PathBuf,
         backend: Option<&str>,
     ) -> PyResult<Self> {
-        let config = config.map(|c| c.inner).unwrap_or_default();
+        let config = config.map(|c| c.get().inner.clone()).unwrap_or_default();
         let mut env_config = EnvConfig {
             num_envs,
             steps,
@@ -151,12 +151,11 @@ impl PyBatchEnv {
         if let Some(actions) = actions {
             env_config.actions = parse_moves(actions)?;
         }
-        let source_name: String = source.str()?.extract()?;
         let backend = backend_of(backend)?;
-        let frame_source: Box<dyn FrameSource> = if source_name == "live" {
+        let frame_source: Box<dyn FrameSource> = if source.as_os_str() == "live" {
             Box::new(py.detach(|| LiveSource::new(backend)).py()?)
         } else {
-            crate::dataset::open_source(py, &source_name, &config)?
+            crate::dataset::open_source(py, &source, &config)?
         };
         let source_info = frame_source.describe();
         let env = BatchEnv::new(config.clone(), env_config.clone(), frame_source).py()?;

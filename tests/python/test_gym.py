@@ -1,0 +1,62 @@
+"""The Gymnasium front end, checked by Gymnasium's own tools."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode
+
+import circumspect as cs
+
+
+def test_single_env_passes_gymnasium_check_env() -> None:
+    env = gymnasium.make(cs.ENV_ID, config=cs.SceneConfig(resolution=32), steps=6, disable_env_checker=True)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    assert "count" in info and "exists_answer" in info
+    truncated = False
+    frames = 1
+    while not truncated:
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs)
+        assert not terminated and reward >= 0
+        frames += 1
+    assert frames == 6
+
+
+def test_make_vec_gives_a_vector_env_over_batch_env() -> None:
+    envs = gymnasium.make_vec(cs.ENV_ID, num_envs=3, config=cs.SceneConfig(resolution=32), steps=4)
+    assert isinstance(envs.unwrapped, gymnasium.vector.VectorEnv)
+    assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    obs, infos = envs.reset(seed=7)
+    assert envs.observation_space.contains(obs)
+    assert obs["rgb"].shape == (3, 32, 32, 3)
+    for _ in range(3):
+        obs, rewards, terminated, truncated, infos = envs.step(envs.action_space.sample())
+        assert envs.observation_space.contains(obs)
+    assert truncated.all() and not terminated.any()
+    # NEXT_STEP autoreset: the next step starts new episodes with zero reward.
+    obs, rewards, terminated, truncated, infos = envs.step(envs.action_space.sample())
+    assert infos["frame"] == 0 and not truncated.any() and (rewards == 0).all()
+    envs.close()
+
+
+def test_same_seed_same_observations() -> None:
+    def first_frames(seed: int) -> bytes:
+        envs = gymnasium.make_vec(cs.ENV_ID, num_envs=2, config=cs.SceneConfig(resolution=32), steps=3)
+        obs, _ = envs.reset(seed=seed)
+        obs2, *_ = envs.step(np.array([1, 2]))
+        return obs["rgb"].tobytes() + obs2["depth"].tobytes()
+
+    assert first_frames(11) == first_frames(11)
+    assert first_frames(11) != first_frames(12)
+
+
+def test_bad_actions_raise_circumspect_errors() -> None:
+    envs = gymnasium.make_vec(cs.ENV_ID, num_envs=2, config=cs.SceneConfig(resolution=32), steps=3)
+    envs.reset(seed=0)
+    with pytest.raises(cs.ActionError):
+        envs.step(np.array([0, 9]))
