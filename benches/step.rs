@@ -1,1 +1,102 @@
-fn main() {}
+//! `BatchEnv` throughput: env-steps/s with live rendering for 64 envs, and the cost of the
+//! non-rendering part of a step (labels, bookkeeping) per env-step.
+
+use std::time::Instant;
+
+use circumspect_episode::{BatchEnv, EnvConfig, LiveSource, Queries, StepLabels};
+use circumspect_render::{Backend, RenderRequest, Renderer};
+use circumspect_scene::{generate_scenes, CameraRig, SceneConfig, SceneRng, Setup};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+
+const NUM_ENVS: usize = 64;
+
+fn step(c: &mut Criterion) {
+    let scene_config = SceneConfig::for_setup(Setup::Occluder);
+    let config = EnvConfig { num_envs: NUM_ENVS, steps: 14, ..EnvConfig::default() };
+    let Ok(source) = LiveSource::new(Backend::Auto) else {
+        eprintln!("step bench skipped: no graphics adapter");
+        return;
+    };
+    let adapter = source.describe_adapter();
+    let Ok(mut env) = BatchEnv::new(scene_config.clone(), config, source) else {
+        return;
+    };
+    let actions: Vec<usize> = (0..NUM_ENVS).map(|e| e % 7).collect();
+    let mut group = c.benchmark_group("step");
+    group.throughput(Throughput::Elements(NUM_ENVS as u64));
+    group.sample_size(20);
+    let _ = env.reset(Some(0));
+    group.bench_function("live_64_envs", |b| {
+        b.iter(|| {
+            if env.frame() + 1 >= 14 {
+                let _ = env.reset(None);
+            }
+            std::hint::black_box(env.step(&actions).map(|o| o.frame).ok());
+        });
+    });
+
+    // The parts, for the summary below.
+    let rig = CameraRig::from_config(&scene_config);
+    let indices: Vec<u64> = (0..NUM_ENVS as u64).collect();
+    let scenes: Vec<_> = generate_scenes(&scene_config, 0, &indices)
+        .map(|v| v.into_iter().filter_map(Result::ok).collect())
+        .unwrap_or_default();
+    let Ok(mut renderer) = Renderer::new(Backend::Auto) else { return };
+    let requests: Vec<RenderRequest<'_>> = scenes
+        .iter()
+        .enumerate()
+        .map(|(k, scene)| RenderRequest { scene, world_from_camera: rig.views[k % rig.views.len()].world_from_camera })
+        .collect();
+    let Ok(frames) = renderer.render(&rig.intrinsics, &requests) else { return };
+    let queries: Vec<Queries> = scenes
+        .iter()
+        .map(|s| Queries::draw(s, &scene_config, &mut SceneRng::new(0, s.index, 1)))
+        .collect();
+    group.bench_function("labels_only_64_envs", |b| {
+        b.iter(|| {
+            let mut labels = StepLabels::with_capacity(NUM_ENVS, scene_config.max_objects);
+            let n = frames.pixels_per_view();
+            for (k, scene) in scenes.iter().enumerate() {
+                let _ = labels.push(scene, &rig, k % rig.views.len(), &queries[k], &frames.mask[k * n..(k + 1) * n]);
+            }
+            std::hint::black_box(labels.count.len());
+        });
+    });
+    group.finish();
+
+    let rounds = 30;
+    let start = Instant::now();
+    let mut steps = 0usize;
+    let _ = env.reset(Some(1));
+    for _ in 0..rounds {
+        if env.frame() + 1 >= 14 {
+            let _ = env.reset(None);
+        }
+        if env.step(&actions).is_ok() {
+            steps += NUM_ENVS;
+        }
+    }
+    let env_rate = steps as f64 / start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    for _ in 0..rounds {
+        let _ = renderer.render(&rig.intrinsics, &requests);
+    }
+    let render_s = start.elapsed().as_secs_f64() / (rounds * NUM_ENVS) as f64;
+    let start = Instant::now();
+    for _ in 0..rounds {
+        let mut labels = StepLabels::with_capacity(NUM_ENVS, scene_config.max_objects);
+        let n = frames.pixels_per_view();
+        for (k, scene) in scenes.iter().enumerate() {
+            let _ = labels.push(scene, &rig, k % rig.views.len(), &queries[k], &frames.mask[k * n..(k + 1) * n]);
+        }
+    }
+    let labels_s = start.elapsed().as_secs_f64() / (rounds * NUM_ENVS) as f64;
+    println!(
+        "step ({adapter}, {NUM_ENVS} envs, 128x128): {env_rate:.0} env-steps/s live; render {:.1} us/env-step, labels {:.2} us/env-step",
+        render_s * 1e6,
+        labels_s * 1e6
+    );
+}
+
+criterion_group!(benches, step);
+criterion_main!(benches);

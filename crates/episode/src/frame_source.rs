@@ -59,6 +59,13 @@ impl LiveSource {
     pub fn renderer(&self) -> &Renderer {
         &self.renderer
     }
+
+    /// Adapter name and backend, e.g. `llvmpipe (LLVM 15.0.6, 256 bits) / vulkan`.
+    #[must_use]
+    pub fn describe_adapter(&self) -> String {
+        let info = self.renderer.adapter_info();
+        format!("{} / {}", info.name, info.backend)
+    }
 }
 
 impl FrameSource for LiveSource {

@@ -1,4 +1,11 @@
 //! Batched active-vision episodes: views, labels, Hungarian matching, rewards, success rate, datasets.
+//!
+//! `BatchEnv` steps `num_envs` episodes together over a `FrameSource` (live rendering, or
+//! stored frames), moving each env's camera along the rig and producing the labels of the
+//! seven question streams as padded arrays. Beside it sit the pieces of bookkeeping the
+//! learner needs and that must be fast and exact: a SciPy-compatible
+//! `linear_sum_assignment`, rewards and Monte-Carlo returns, and the success rate. It does
+//! not learn, hold models, or compute losses: δ comes in from the learner.
 
 pub use assignment::{
     linear_sum_assignment, linear_sum_assignment_batch, linear_sum_assignment_batch_with,

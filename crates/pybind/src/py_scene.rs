@@ -88,6 +88,12 @@ impl PySceneConfig {
         to_py(py, &self.inner)
     }
 
+    /// Pickle (and `copy.deepcopy`) support: rebuilt from its JSON.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (String,))> {
+        let from_json = slf.get_type().getattr("from_json")?;
+        Ok((from_json, (slf.get().to_json()?,)))
+    }
+
     fn __repr__(&self) -> String {
         let text = serde_json::to_string(&self.inner).unwrap_or_default();
         format!("SceneConfig({text})")
