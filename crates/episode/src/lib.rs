@@ -1,11 +1,22 @@
 //! Batched active-vision episodes: views, labels, Hungarian matching, rewards, success rate, datasets.
+//!
+//! `BatchEnv` steps `num_envs` episodes together over a `FrameSource` (live rendering, or
+//! stored frames), moving each env's camera along the rig and producing the labels of the
+//! seven question streams as padded arrays. Beside it sit the pieces of bookkeeping the
+//! learner needs and that must be fast and exact: a SciPy-compatible
+//! `linear_sum_assignment`, rewards and Monte-Carlo returns, and the success rate. It does
+//! not learn, hold models, or compute losses: δ comes in from the learner.
 
 pub use assignment::{
     linear_sum_assignment, linear_sum_assignment_batch, linear_sum_assignment_batch_with,
     linear_sum_assignment_with, Assignment, BatchAssignment, CostScalar, LsapSolver, Objective,
     Parallelism,
 };
+pub use batch_env::{BatchEnv, EnvConfig, Move, Split, StepOutput, TEST_FIRST_INDEX};
 pub use error::EpisodeError;
+pub use frame_source::{FrameSource, LiveSource};
+pub use queries::Queries;
+pub use step_labels::StepLabels;
 pub use returns::{mc_returns, rewards};
 pub use success::{
     match_counts, match_counts_batch, success_rate, success_rate_batch, MatchCounts, ObjectGuess,
@@ -13,6 +24,10 @@ pub use success::{
 };
 
 mod assignment;
+mod batch_env;
 mod error;
+mod frame_source;
+mod queries;
 mod returns;
+mod step_labels;
 mod success;
