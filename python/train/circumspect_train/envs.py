@@ -15,6 +15,12 @@ import circumspect as cs
 import numpy as np
 import torch
 
+# Load order matters: torch._dynamo (pulled in lazily by every torch.optim optimizer) loads
+# triton's bundled LLVM. Loading it *after* the renderer has opened Mesa's software Vulkan
+# driver (lavapipe, which links its own LLVM) segfaults the process, so it is loaded here,
+# before any env exists.
+import torch._dynamo
+
 DEFAULT_ACTIONS = (-5, -2, -1, 0, 1, 2, 5)
 _SEED_STRIDE = 1 << 32
 
