@@ -15,6 +15,9 @@ SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 SYSPKGS := mesa-vulkan-drivers libvulkan1 libegl1 libgl1-mesa-dri libegl-mesa0
 CARGO   ?= cargo
 RESULTS ?= results
+# Mesa's EGL probe complains on stderr when there is no runtime dir (headless machines, CI).
+export XDG_RUNTIME_DIR ?= /tmp/xdg-runtime-$(shell id -u)
+$(shell mkdir -p -m 0700 $(XDG_RUNTIME_DIR))
 
 RUST_SOURCES := Cargo.toml Cargo.lock $(shell find crates src -name '*.rs' -o -name Cargo.toml 2>/dev/null)
 PY_SOURCES   := pyproject.toml $(shell find python/circumspect -type f 2>/dev/null)

@@ -12,7 +12,11 @@ const NUM_ENVS: usize = 64;
 
 fn step(c: &mut Criterion) {
     let scene_config = SceneConfig::for_setup(Setup::Occluder);
-    let config = EnvConfig { num_envs: NUM_ENVS, steps: 14, ..EnvConfig::default() };
+    let config = EnvConfig {
+        num_envs: NUM_ENVS,
+        steps: 14,
+        ..EnvConfig::default()
+    };
     let Ok(source) = LiveSource::new(Backend::Auto) else {
         eprintln!("step bench skipped: no graphics adapter");
         return;
@@ -41,13 +45,20 @@ fn step(c: &mut Criterion) {
     let scenes: Vec<_> = generate_scenes(&scene_config, 0, &indices)
         .map(|v| v.into_iter().filter_map(Result::ok).collect())
         .unwrap_or_default();
-    let Ok(mut renderer) = Renderer::new(Backend::Auto) else { return };
+    let Ok(mut renderer) = Renderer::new(Backend::Auto) else {
+        return;
+    };
     let requests: Vec<RenderRequest<'_>> = scenes
         .iter()
         .enumerate()
-        .map(|(k, scene)| RenderRequest { scene, world_from_camera: rig.views[k % rig.views.len()].world_from_camera })
+        .map(|(k, scene)| RenderRequest {
+            scene,
+            world_from_camera: rig.views[k % rig.views.len()].world_from_camera,
+        })
         .collect();
-    let Ok(frames) = renderer.render(&rig.intrinsics, &requests) else { return };
+    let Ok(frames) = renderer.render(&rig.intrinsics, &requests) else {
+        return;
+    };
     let queries: Vec<Queries> = scenes
         .iter()
         .map(|s| Queries::draw(s, &scene_config, &mut SceneRng::new(0, s.index, 1)))
@@ -57,7 +68,13 @@ fn step(c: &mut Criterion) {
             let mut labels = StepLabels::with_capacity(NUM_ENVS, scene_config.max_objects);
             let n = frames.pixels_per_view();
             for (k, scene) in scenes.iter().enumerate() {
-                let _ = labels.push(scene, &rig, k % rig.views.len(), &queries[k], &frames.mask[k * n..(k + 1) * n]);
+                let _ = labels.push(
+                    scene,
+                    &rig,
+                    k % rig.views.len(),
+                    &queries[k],
+                    &frames.mask[k * n..(k + 1) * n],
+                );
             }
             std::hint::black_box(labels.count.len());
         });
@@ -87,7 +104,13 @@ fn step(c: &mut Criterion) {
         let mut labels = StepLabels::with_capacity(NUM_ENVS, scene_config.max_objects);
         let n = frames.pixels_per_view();
         for (k, scene) in scenes.iter().enumerate() {
-            let _ = labels.push(scene, &rig, k % rig.views.len(), &queries[k], &frames.mask[k * n..(k + 1) * n]);
+            let _ = labels.push(
+                scene,
+                &rig,
+                k % rig.views.len(),
+                &queries[k],
+                &frames.mask[k * n..(k + 1) * n],
+            );
         }
     }
     let labels_s = start.elapsed().as_secs_f64() / (rounds * NUM_ENVS) as f64;

@@ -20,16 +20,36 @@ pub struct ConfigArgs {
     #[arg(long, alias = "max_objects", value_name = "N")]
     pub max_objects: Option<usize>,
     /// Probability of stacking an object on a cube or cylinder [default: 0.35].
-    #[arg(long, alias = "stack_prob", value_name = "P", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        alias = "stack_prob",
+        value_name = "P",
+        allow_negative_numbers = true
+    )]
     pub stack_prob: Option<f32>,
     /// Radius of the object area, metres [default: 0.6].
-    #[arg(long, alias = "area_radius_m", value_name = "M", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        alias = "area_radius_m",
+        value_name = "M",
+        allow_negative_numbers = true
+    )]
     pub area_radius_m: Option<f32>,
     /// Relative size jitter j: sizes uniform in object_size_m × [1-j, 1+j] [default: 0].
-    #[arg(long, alias = "size_jitter", value_name = "J", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        alias = "size_jitter",
+        value_name = "J",
+        allow_negative_numbers = true
+    )]
     pub size_jitter: Option<f32>,
     /// Characteristic object size, metres [default: 0.16].
-    #[arg(long, alias = "object_size_m", value_name = "M", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        alias = "object_size_m",
+        value_name = "M",
+        allow_negative_numbers = true
+    )]
     pub object_size_m: Option<f32>,
     /// Comma-separated shapes that may appear [default: all six].
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
@@ -41,10 +61,20 @@ pub struct ConfigArgs {
     #[arg(long, alias = "n_views", value_name = "N")]
     pub n_views: Option<usize>,
     /// Horizontal radius of the camera ring, metres [default: 1.6].
-    #[arg(long, alias = "ring_radius_m", value_name = "M", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        alias = "ring_radius_m",
+        value_name = "M",
+        allow_negative_numbers = true
+    )]
     pub ring_radius_m: Option<f32>,
     /// Height of the camera ring, metres [default: 1.0].
-    #[arg(long, alias = "ring_height_m", value_name = "M", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        alias = "ring_height_m",
+        value_name = "M",
+        allow_negative_numbers = true
+    )]
     pub ring_height_m: Option<f32>,
     /// Comma-separated ring elevations in degrees (several rings) [default: one ring].
     #[arg(
@@ -56,7 +86,12 @@ pub struct ConfigArgs {
     )]
     pub elevations_deg: Option<Vec<f32>>,
     /// Vertical field of view, degrees [default: 45].
-    #[arg(long, alias = "fov_y_deg", value_name = "DEG", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        alias = "fov_y_deg",
+        value_name = "DEG",
+        allow_negative_numbers = true
+    )]
     pub fov_y_deg: Option<f32>,
     /// Image size: N (square) or WxH [default: 128].
     #[arg(long, value_name = "N|WxH")]
@@ -85,7 +120,8 @@ impl ConfigArgs {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .with_context(|| format!("--config: cannot read {}", path.display()))?;
-                SceneConfig::from_json(&text).with_context(|| format!("--config {}", path.display()))?
+                SceneConfig::from_json(&text)
+                    .with_context(|| format!("--config {}", path.display()))?
             }
             None => SceneConfig::default(),
         };

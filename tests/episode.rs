@@ -5,12 +5,27 @@ use circumspect_render::Backend;
 use circumspect_scene::{generate_scene, CameraRig, SceneConfig, Setup, ViewLabels};
 
 fn small_config() -> SceneConfig {
-    SceneConfig { setup: Setup::Occluder, resolution: [48, 48], ..SceneConfig::default() }
+    SceneConfig {
+        setup: Setup::Occluder,
+        resolution: [48, 48],
+        ..SceneConfig::default()
+    }
 }
 
 fn env(num_envs: usize, steps: usize) -> BatchEnv<LiveSource> {
-    let source = LiveSource::new(Backend::Auto).expect("a graphics adapter (install mesa-vulkan-drivers)");
-    BatchEnv::new(small_config(), EnvConfig { num_envs, steps, seed: 3, ..EnvConfig::default() }, source).unwrap()
+    let source =
+        LiveSource::new(Backend::Auto).expect("a graphics adapter (install mesa-vulkan-drivers)");
+    BatchEnv::new(
+        small_config(),
+        EnvConfig {
+            num_envs,
+            steps,
+            seed: 3,
+            ..EnvConfig::default()
+        },
+        source,
+    )
+    .unwrap()
 }
 
 fn digest(out: &StepOutput) -> (Vec<u8>, Vec<u32>, Vec<i64>, Vec<f32>, Vec<i64>) {
@@ -19,11 +34,18 @@ fn digest(out: &StepOutput) -> (Vec<u8>, Vec<u32>, Vec<i64>, Vec<f32>, Vec<i64>)
         out.frames.depth_m.iter().map(|d| d.to_bits()).collect(),
         out.labels.view.clone(),
         out.labels.object_position.clone(),
-        [out.labels.exists_query.clone(), out.labels.on_top_query.clone(), out.labels.below_shape_query.clone()].concat(),
+        [
+            out.labels.exists_query.clone(),
+            out.labels.on_top_query.clone(),
+            out.labels.below_shape_query.clone(),
+        ]
+        .concat(),
     )
 }
 
-fn run_episode(env: &mut BatchEnv<LiveSource>) -> Vec<(Vec<u8>, Vec<u32>, Vec<i64>, Vec<f32>, Vec<i64>)> {
+fn run_episode(
+    env: &mut BatchEnv<LiveSource>,
+) -> Vec<(Vec<u8>, Vec<u32>, Vec<i64>, Vec<f32>, Vec<i64>)> {
     let mut out = vec![digest(&env.reset(Some(3)).unwrap())];
     for t in 1..env.config().steps {
         let actions: Vec<usize> = (0..env.config().num_envs).map(|e| (e + t) % 7).collect();
@@ -37,7 +59,10 @@ fn same_seeds_same_bytes_labels_and_queries_whatever_the_thread_count() {
     let a = run_episode(&mut env(5, 6));
     let b = run_episode(&mut env(5, 6));
     assert_eq!(a, b);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
     let c = pool.install(|| run_episode(&mut env(5, 6)));
     assert_eq!(a, c);
     let mut other = env(5, 6);
@@ -69,12 +94,18 @@ fn labels_of_a_stepped_env_equal_the_scene_crates_ground_truth() {
                 let slot = e * max_objects + k;
                 assert_eq!(out.labels.object_shape[slot], o.shape.index() as i64);
                 assert_eq!(out.labels.object_colour[slot], o.colour.index() as i64);
-                assert_eq!(&out.labels.object_position[3 * slot..3 * slot + 3], &o.position_camera_base);
+                assert_eq!(
+                    &out.labels.object_position[3 * slot..3 * slot + 3],
+                    &o.position_camera_base
+                );
                 assert_eq!(out.labels.object_in_frame[slot], o.in_frame);
             }
             // exists answers agree with the scene; on_top answers with rests_on.
             let q = &out.labels.exists_query[2 * e..2 * e + 2];
-            let present = scene.objects.iter().any(|o| o.shape.index() as i64 == q[0] && o.colour.index() as i64 == q[1]);
+            let present = scene
+                .objects
+                .iter()
+                .any(|o| o.shape.index() as i64 == q[0] && o.colour.index() as i64 == q[1]);
             assert_eq!(out.labels.exists_answer[e], present);
         }
     }
@@ -87,14 +118,24 @@ fn bad_actions_and_stepping_past_the_episode_are_errors_that_change_nothing() {
     assert!(matches!(env.step(&[0, 0]), Err(EpisodeError::NotReset)));
     env.reset(Some(0)).unwrap();
     let views = env.views();
-    assert!(matches!(env.step(&[0, 7]), Err(EpisodeError::InvalidAction { env: 1, action: 7, n_actions: 7 })));
+    assert!(matches!(
+        env.step(&[0, 7]),
+        Err(EpisodeError::InvalidAction {
+            env: 1,
+            action: 7,
+            n_actions: 7
+        })
+    ));
     assert!(matches!(env.step(&[0]), Err(EpisodeError::Shape { .. })));
     assert_eq!(env.views(), views);
     assert_eq!(env.frame(), 0);
     env.step(&[3, 3]).unwrap();
     let out = env.step(&[4, 2]).unwrap();
     assert!(out.done && out.frame == 2);
-    assert!(matches!(env.step(&[3, 3]), Err(EpisodeError::EpisodeOver { steps: 3 })));
+    assert!(matches!(
+        env.step(&[3, 3]),
+        Err(EpisodeError::EpisodeOver { steps: 3 })
+    ));
     // peek after the last frame is allowed and moves nothing.
     let views = env.views();
     env.peek(&[6, 0]).unwrap();
@@ -104,14 +145,25 @@ fn bad_actions_and_stepping_past_the_episode_are_errors_that_change_nothing() {
 #[test]
 fn train_and_test_splits_never_share_scenes() {
     let source = LiveSource::new(Backend::Auto).unwrap();
-    let mut test_env = BatchEnv::new(small_config(), EnvConfig { num_envs: 4, split: Split::Test, ..EnvConfig::default() }, source).unwrap();
+    let mut test_env = BatchEnv::new(
+        small_config(),
+        EnvConfig {
+            num_envs: 4,
+            split: Split::Test,
+            ..EnvConfig::default()
+        },
+        source,
+    )
+    .unwrap();
     test_env.reset(Some(0)).unwrap();
     let mut train_env = env(4, 14);
     train_env.reset(Some(0)).unwrap();
     let test: Vec<u64> = test_env.scenes().iter().map(|s| s.index).collect();
     let train: Vec<u64> = train_env.scenes().iter().map(|s| s.index).collect();
     assert_eq!(train, vec![0, 1, 2, 3]);
-    assert!(test.iter().all(|i| *i >= circumspect_episode::TEST_FIRST_INDEX));
+    assert!(test
+        .iter()
+        .all(|i| *i >= circumspect_episode::TEST_FIRST_INDEX));
     // The next reset continues with new scenes.
     train_env.reset(None).unwrap();
     assert_eq!(train_env.scenes()[0].index, 4);
@@ -119,14 +171,37 @@ fn train_and_test_splits_never_share_scenes() {
 
 #[test]
 fn two_dimensional_action_sets_move_between_rings() {
-    let config = SceneConfig { elevations_deg: vec![15.0, 35.0, 55.0], n_views: 12, resolution: [32, 32], ..SceneConfig::default() };
+    let config = SceneConfig {
+        elevations_deg: vec![15.0, 35.0, 55.0],
+        n_views: 12,
+        resolution: [32, 32],
+        ..SceneConfig::default()
+    };
     let actions = vec![
-        Move { d_azimuth: 0, d_ring: 1 },
-        Move { d_azimuth: 0, d_ring: -1 },
-        Move { d_azimuth: 1, d_ring: 0 },
+        Move {
+            d_azimuth: 0,
+            d_ring: 1,
+        },
+        Move {
+            d_azimuth: 0,
+            d_ring: -1,
+        },
+        Move {
+            d_azimuth: 1,
+            d_ring: 0,
+        },
     ];
     let source = LiveSource::new(Backend::Auto).unwrap();
-    let mut env = BatchEnv::new(config.clone(), EnvConfig { num_envs: 2, actions, ..EnvConfig::default() }, source).unwrap();
+    let mut env = BatchEnv::new(
+        config.clone(),
+        EnvConfig {
+            num_envs: 2,
+            actions,
+            ..EnvConfig::default()
+        },
+        source,
+    )
+    .unwrap();
     env.reset(Some(0)).unwrap();
     let before = env.views();
     env.step(&[0, 2]).unwrap();
@@ -134,6 +209,17 @@ fn two_dimensional_action_sets_move_between_rings() {
     assert_eq!(after[0], (before[0] / 12 + 1).min(2) * 12 + before[0] % 12);
     assert_eq!(after[1], before[1] / 12 * 12 + (before[1] % 12 + 1) % 12);
     // A 2-D action set on a one-ring config is rejected.
-    let bad = EnvConfig { actions: vec![Move { d_azimuth: 0, d_ring: 1 }], ..EnvConfig::default() };
-    assert!(BatchEnv::new(SceneConfig::default(), bad, LiveSource::new(Backend::Auto).unwrap()).is_err());
+    let bad = EnvConfig {
+        actions: vec![Move {
+            d_azimuth: 0,
+            d_ring: 1,
+        }],
+        ..EnvConfig::default()
+    };
+    assert!(BatchEnv::new(
+        SceneConfig::default(),
+        bad,
+        LiveSource::new(Backend::Auto).unwrap()
+    )
+    .is_err());
 }

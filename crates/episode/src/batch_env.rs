@@ -86,7 +86,10 @@ impl Default for EnvConfig {
             steps: 14,
             actions: [-5, -2, -1, 0, 1, 2, 5]
                 .into_iter()
-                .map(|d_azimuth| Move { d_azimuth, d_ring: 0 })
+                .map(|d_azimuth| Move {
+                    d_azimuth,
+                    d_ring: 0,
+                })
                 .collect(),
             seed: 0,
             split: Split::Train,
@@ -100,12 +103,20 @@ impl EnvConfig {
     /// # Errors
     /// `InvalidArgument`.
     pub fn validate(&self) -> Result<(), EpisodeError> {
-        let bad = |name: &'static str, reason: String| Err(EpisodeError::InvalidArgument { name, reason });
+        let bad = |name: &'static str, reason: String| {
+            Err(EpisodeError::InvalidArgument { name, reason })
+        };
         if self.num_envs == 0 || self.num_envs > 65_536 {
-            return bad("num_envs", format!("must be in 1..=65536, got {}", self.num_envs));
+            return bad(
+                "num_envs",
+                format!("must be in 1..=65536, got {}", self.num_envs),
+            );
         }
         if self.steps < 1 || self.steps > 100_000 {
-            return bad("steps", format!("must be in 1..=100000, got {}", self.steps));
+            return bad(
+                "steps",
+                format!("must be in 1..=100000, got {}", self.steps),
+            );
         }
         if self.actions.is_empty() {
             return bad("actions", "the action set is empty".into());
@@ -150,7 +161,11 @@ impl<S: FrameSource> BatchEnv<S> {
     ///
     /// # Errors
     /// `Scene` (`InvalidConfig`) or `InvalidArgument` for bad configs.
-    pub fn new(scene_config: SceneConfig, config: EnvConfig, source: S) -> Result<Self, EpisodeError> {
+    pub fn new(
+        scene_config: SceneConfig,
+        config: EnvConfig,
+        source: S,
+    ) -> Result<Self, EpisodeError> {
         scene_config.validate()?;
         config.validate()?;
         if scene_config.n_rings() == 1 && config.actions.iter().any(|m| m.d_ring != 0) {
@@ -233,7 +248,9 @@ impl<S: FrameSource> BatchEnv<S> {
         let indices: Vec<u64> = (0..self.config.num_envs)
             .map(|e| self.scene_index(self.round, e))
             .collect();
-        let scenes = self.source.scenes(&self.scene_config, self.seed, &indices)?;
+        let scenes = self
+            .source
+            .scenes(&self.scene_config, self.seed, &indices)?;
         self.round += 1;
         let n_total = self.rig.views.len() as u64;
         self.envs = scenes
@@ -242,7 +259,11 @@ impl<S: FrameSource> BatchEnv<S> {
                 let mut rng = SceneRng::new(self.seed, scene.index, PURPOSE_EPISODE);
                 let view = rng.below(n_total) as usize;
                 let queries = Queries::draw(&scene, &self.scene_config, &mut rng);
-                EnvState { scene, view, queries }
+                EnvState {
+                    scene,
+                    view,
+                    queries,
+                }
             })
             .collect();
         self.frame = 0;
@@ -267,11 +288,15 @@ impl<S: FrameSource> BatchEnv<S> {
             .zip(&self.envs)
             .enumerate()
             .map(|(env, (&a, state))| {
-                let m = self.config.actions.get(a).ok_or(EpisodeError::InvalidAction {
-                    env,
-                    action: a as i64,
-                    n_actions: n,
-                })?;
+                let m = self
+                    .config
+                    .actions
+                    .get(a)
+                    .ok_or(EpisodeError::InvalidAction {
+                        env,
+                        action: a as i64,
+                        n_actions: n,
+                    })?;
                 Ok(self.rig.step(state.view, m.d_azimuth, m.d_ring))
             })
             .collect()
@@ -284,7 +309,9 @@ impl<S: FrameSource> BatchEnv<S> {
     /// episode already showed its `steps` frames); nothing changes on error.
     pub fn step(&mut self, actions: &[usize]) -> Result<StepOutput, EpisodeError> {
         if !self.envs.is_empty() && self.frame + 1 >= self.config.steps {
-            return Err(EpisodeError::EpisodeOver { steps: self.config.steps });
+            return Err(EpisodeError::EpisodeOver {
+                steps: self.config.steps,
+            });
         }
         let views = self.check_actions(actions)?;
         let output = self.observe_at(&views, self.frame + 1)?;
@@ -319,10 +346,16 @@ impl<S: FrameSource> BatchEnv<S> {
         let mut labels = StepLabels::with_capacity(self.envs.len(), self.scene_config.max_objects);
         let pixels = frames.pixels_per_view();
         for (k, (state, &view)) in self.envs.iter().zip(views).enumerate() {
-            let mask = frames.mask.get(k * pixels..(k + 1) * pixels).ok_or(EpisodeError::InvalidArgument {
-                name: "frames",
-                reason: format!("the source returned {} views for {} requests", frames.count, views.len()),
-            })?;
+            let mask = frames.mask.get(k * pixels..(k + 1) * pixels).ok_or(
+                EpisodeError::InvalidArgument {
+                    name: "frames",
+                    reason: format!(
+                        "the source returned {} views for {} requests",
+                        frames.count,
+                        views.len()
+                    ),
+                },
+            )?;
             labels.push(&state.scene, &self.rig, view, &state.queries, mask)?;
         }
         Ok(StepOutput {

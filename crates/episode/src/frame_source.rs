@@ -28,7 +28,11 @@ pub trait FrameSource: Send {
     ///
     /// # Errors
     /// When rendering or reading fails.
-    fn frames(&mut self, rig: &CameraRig, views: &[(&Scene, usize)]) -> Result<Frames, EpisodeError>;
+    fn frames(
+        &mut self,
+        rig: &CameraRig,
+        views: &[(&Scene, usize)],
+    ) -> Result<Frames, EpisodeError>;
 
     /// One line saying what this source is (adapter, or dataset directory).
     fn describe(&self) -> String;
@@ -81,13 +85,20 @@ impl FrameSource for LiveSource {
             .collect()
     }
 
-    fn frames(&mut self, rig: &CameraRig, views: &[(&Scene, usize)]) -> Result<Frames, EpisodeError> {
+    fn frames(
+        &mut self,
+        rig: &CameraRig,
+        views: &[(&Scene, usize)],
+    ) -> Result<Frames, EpisodeError> {
         let requests = views
             .iter()
             .map(|&(scene, view)| {
                 let pose = rig.views.get(view).ok_or(EpisodeError::InvalidArgument {
                     name: "view",
-                    reason: format!("view {view} is outside the rig of {} views", rig.views.len()),
+                    reason: format!(
+                        "view {view} is outside the rig of {} views",
+                        rig.views.len()
+                    ),
                 })?;
                 Ok(RenderRequest {
                     scene,
@@ -114,7 +125,11 @@ impl<S: FrameSource + ?Sized> FrameSource for Box<S> {
         (**self).scenes(config, seed, indices)
     }
 
-    fn frames(&mut self, rig: &CameraRig, views: &[(&Scene, usize)]) -> Result<Frames, EpisodeError> {
+    fn frames(
+        &mut self,
+        rig: &CameraRig,
+        views: &[(&Scene, usize)],
+    ) -> Result<Frames, EpisodeError> {
         (**self).frames(rig, views)
     }
 

@@ -16,8 +16,8 @@ pub use batch_env::{BatchEnv, EnvConfig, Move, Split, StepOutput, TEST_FIRST_IND
 pub use error::EpisodeError;
 pub use frame_source::{FrameSource, LiveSource};
 pub use queries::Queries;
-pub use step_labels::StepLabels;
 pub use returns::{mc_returns, rewards};
+pub use step_labels::StepLabels;
 pub use success::{
     match_counts, match_counts_batch, success_rate, success_rate_batch, MatchCounts, ObjectGuess,
     DEFAULT_TOLERANCE_M,

@@ -93,7 +93,10 @@ impl StepLabels {
         if n > m {
             return Err(EpisodeError::InvalidArgument {
                 name: "max_objects",
-                reason: format!("scene {} has {n} objects, more than the {m} label slots", scene.index),
+                reason: format!(
+                    "scene {} has {n} objects, more than the {m} label slots",
+                    scene.index
+                ),
             });
         }
         let labels = ViewLabels::compute(scene, rig, view)?;
@@ -106,7 +109,8 @@ impl StepLabels {
                 Some(o) => {
                     self.object_shape.push(o.shape.index() as i64);
                     self.object_colour.push(o.colour.index() as i64);
-                    self.object_position.extend_from_slice(&o.position_camera_base);
+                    self.object_position
+                        .extend_from_slice(&o.position_camera_base);
                     self.object_uv.extend_from_slice(&o.uv);
                     self.object_in_frame.push(o.in_frame);
                     self.object_visible_pixels.push(visible[slot]);
@@ -122,27 +126,34 @@ impl StepLabels {
             }
         }
         let (shape, colour) = queries.exists;
-        self.exists_query.extend_from_slice(&[shape.index() as i64, colour.index() as i64]);
+        self.exists_query
+            .extend_from_slice(&[shape.index() as i64, colour.index() as i64]);
         self.exists_answer.push(scene.exists(shape, colour));
 
-        self.locate_query.extend_from_slice(&pair(scene, queries.locate));
-        self.locate_answer.extend_from_slice(&labels.objects[queries.locate].position_camera_base);
+        self.locate_query
+            .extend_from_slice(&pair(scene, queries.locate));
+        self.locate_answer
+            .extend_from_slice(&labels.objects[queries.locate].position_camera_base);
 
-        self.on_top_query.extend_from_slice(&pair(scene, queries.on_top));
+        self.on_top_query
+            .extend_from_slice(&pair(scene, queries.on_top));
         match scene.on_top_of(queries.on_top) {
             Some(top) => self.on_top_answer.extend_from_slice(&pair(scene, top)),
             None => self.on_top_answer.extend_from_slice(&[-1, -1]),
         }
 
-        self.below_shape_query.extend_from_slice(&pair(scene, queries.below_shape));
+        self.below_shape_query
+            .extend_from_slice(&pair(scene, queries.below_shape));
         self.below_shape_answer.push(
             scene
                 .below_shape(queries.below_shape)
                 .map_or(-1, |s| s.index() as i64),
         );
 
-        self.screen_query.extend_from_slice(&pair(scene, queries.screen));
-        self.screen_uv.extend_from_slice(&labels.objects[queries.screen].uv);
+        self.screen_query
+            .extend_from_slice(&pair(scene, queries.screen));
+        self.screen_uv
+            .extend_from_slice(&labels.objects[queries.screen].uv);
         self.screen_visible.push(visible[queries.screen] > 0);
         Ok(())
     }

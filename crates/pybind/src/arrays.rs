@@ -1,7 +1,9 @@
 //! numpy in and out: checked conversion of inputs, zero-copy hand-over of outputs.
 
 use numpy::ndarray::{ArrayD, IxDyn};
-use numpy::{Element, IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{
+    Element, IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 
 use crate::errors::{error, Kind};
@@ -39,15 +41,18 @@ pub fn as_array_or<'py, T: Element>(
 ) -> PyResult<PyReadonlyArrayDyn<'py, T>> {
     let py = obj.py();
     let np = py.import("numpy")?;
-    let array = np.call_method1("asarray", (obj,)).map_err(|e| {
-        error(kind_of_error, format!("`{name}` is not array-like: {e}"))
-    })?;
+    let array = np
+        .call_method1("asarray", (obj,))
+        .map_err(|e| error(kind_of_error, format!("`{name}` is not array-like: {e}")))?;
     let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
     if !kinds.contains(kind.as_str()) || kind.is_empty() {
         let got: String = array.getattr("dtype")?.str()?.extract()?;
         return Err(error(
             kind_of_error,
-            format!("`{name}` has dtype {got}; expected {}", describe_kinds(kinds)),
+            format!(
+                "`{name}` has dtype {got}; expected {}",
+                describe_kinds(kinds)
+            ),
         ));
     }
     let contiguous = np
@@ -77,7 +82,10 @@ pub fn shape_of<T: Element>(array: &PyReadonlyArrayDyn<'_, T>) -> Vec<usize> {
 }
 
 /// The contiguous data of a readonly array.
-pub fn slice_of<'a, T: Element>(array: &'a PyReadonlyArrayDyn<'_, T>, name: &str) -> PyResult<&'a [T]> {
+pub fn slice_of<'a, T: Element>(
+    array: &'a PyReadonlyArrayDyn<'_, T>,
+    name: &str,
+) -> PyResult<&'a [T]> {
     array
         .as_slice()
         .map_err(|e| error(Kind::Input, format!("`{name}` is not contiguous: {e}")))

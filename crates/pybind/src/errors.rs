@@ -55,9 +55,8 @@ static ERRORS_MODULE: PyOnceLock<Py<PyModule>> = PyOnceLock::new();
 pub fn error(kind: Kind, message: impl Into<String>) -> PyErr {
     let message = message.into();
     Python::attach(|py| {
-        let module = ERRORS_MODULE.get_or_try_init(py, || {
-            py.import("circumspect.errors").map(Bound::unbind)
-        });
+        let module = ERRORS_MODULE
+            .get_or_try_init(py, || py.import("circumspect.errors").map(Bound::unbind));
         let class = module
             .and_then(|m| m.bind(py).getattr(kind.class_name()))
             .and_then(|c| c.cast_into::<PyType>().map_err(PyErr::from));

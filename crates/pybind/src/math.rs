@@ -39,7 +39,14 @@ pub fn linear_sum_assignment<'py>(
     let data = slice_of(&array, "costs")?;
     let solved = py
         .detach(|| {
-            linear_sum_assignment_batch_with(data, batch, rows, cols, Objective::Minimize, Parallelism::Auto)
+            linear_sum_assignment_batch_with(
+                data,
+                batch,
+                rows,
+                cols,
+                Objective::Minimize,
+                Parallelism::Auto,
+            )
         })
         .py()?;
     let k = solved.pairs_per_matrix();
@@ -50,7 +57,9 @@ pub fn linear_sum_assignment<'py>(
     PyTuple::new(py, [to_numpy(py, r, &shape)?, to_numpy(py, c, &shape)?])
 }
 
-fn deltas_of<'py>(deltas: &Bound<'py, PyAny>) -> PyResult<(numpy::PyReadonlyArrayDyn<'py, f32>, usize, usize)> {
+fn deltas_of<'py>(
+    deltas: &Bound<'py, PyAny>,
+) -> PyResult<(numpy::PyReadonlyArrayDyn<'py, f32>, usize, usize)> {
     let array = as_array::<f32>(deltas, "deltas", "fiu", "float32")?;
     let shape = shape_of(&array);
     match shape.as_slice() {
@@ -64,7 +73,10 @@ fn deltas_of<'py>(deltas: &Bound<'py, PyAny>) -> PyResult<(numpy::PyReadonlyArra
 
 /// Rewards `r_i = δ_i − δ_{i+1}` from `deltas` `[B, T]` → float32 `[B, T−1]`.
 #[pyfunction]
-pub fn rewards<'py>(py: Python<'py>, deltas: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+pub fn rewards<'py>(
+    py: Python<'py>,
+    deltas: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let (array, b, t) = deltas_of(deltas)?;
     let out = rust_rewards(slice_of(&array, "deltas")?, b, t).py()?;
     to_numpy(py, out, &[b, t.saturating_sub(1)])
@@ -81,7 +93,10 @@ pub fn mc_returns<'py>(
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let (array, b, t) = deltas_of(deltas)?;
     if gamma.is_nan() {
-        return Err(error(Kind::Input, "`gamma` is NaN; expected a discount in [0, 1]"));
+        return Err(error(
+            Kind::Input,
+            "`gamma` is NaN; expected a discount in [0, 1]",
+        ));
     }
     let out = rust_mc_returns(slice_of(&array, "deltas")?, b, t, gamma).py()?;
     to_numpy(py, out, &[b, t.saturating_sub(1)])
@@ -90,16 +105,17 @@ pub fn mc_returns<'py>(
 fn guesses(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<ObjectGuess>> {
     let array = as_array::<f64>(obj, name, "fiu", "float64")?;
     let shape = shape_of(&array);
-    let n = match shape.as_slice() {
-        [n, 5] => *n,
-        [0] => 0,
-        other => {
-            return Err(error(
+    let n =
+        match shape.as_slice() {
+            [n, 5] => *n,
+            [0] => 0,
+            other => return Err(error(
                 Kind::Input,
-                format!("`{name}` must be [N, 5] rows of (shape, colour, x, y, z), got shape {other:?}"),
-            ))
-        }
-    };
+                format!(
+                    "`{name}` must be [N, 5] rows of (shape, colour, x, y, z), got shape {other:?}"
+                ),
+            )),
+        };
     let data = slice_of(&array, name)?;
     (0..n)
         .map(|i| {
@@ -108,7 +124,10 @@ fn guesses(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<ObjectGuess>> {
                 if v.is_finite() && v >= 0.0 && v.fract() == 0.0 && v < 256.0 {
                     Ok(v as usize)
                 } else {
-                    Err(error(Kind::Input, format!("`{name}` row {i}: {what} {v} is not a class index")))
+                    Err(error(
+                        Kind::Input,
+                        format!("`{name}` row {i}: {what} {v} is not a class index"),
+                    ))
                 }
             };
             Ok(ObjectGuess {
@@ -144,8 +163,14 @@ pub fn success_rate_batch<'py>(
     truths: Vec<Bound<'py, PyAny>>,
     tau: f32,
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-    let p = preds.iter().map(|o| guesses(o, "preds[b]")).collect::<PyResult<Vec<_>>>()?;
-    let g = truths.iter().map(|o| guesses(o, "truths[b]")).collect::<PyResult<Vec<_>>>()?;
+    let p = preds
+        .iter()
+        .map(|o| guesses(o, "preds[b]"))
+        .collect::<PyResult<Vec<_>>>()?;
+    let g = truths
+        .iter()
+        .map(|o| guesses(o, "truths[b]"))
+        .collect::<PyResult<Vec<_>>>()?;
     let rates = py.detach(|| rust_success_rate_batch(&p, &g, tau)).py()?;
     let n = rates.len();
     to_numpy(py, rates, &[n])

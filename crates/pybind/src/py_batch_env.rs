@@ -1,8 +1,12 @@
 //! `BatchEnv`: batched episodes with numpy observations and labels.
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
+use std::time::Instant;
 
-use circumspect_episode::{BatchEnv, EnvConfig, FrameSource, LiveSource, Move, Split, StepLabels, StepOutput};
+use circumspect_episode::{
+    BatchEnv, EnvConfig, FrameSource, LiveSource, Move, Split, StepLabels, StepOutput,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
@@ -30,52 +34,93 @@ pub struct PyBatchEnv {
     config: circumspect_scene::SceneConfig,
     env_config: EnvConfig,
     source_info: String,
+    /// Seconds (f64 bits) the last call spent in the Rust core, for overhead measurements.
+    core_seconds: AtomicU64,
 }
 
 fn parse_moves(actions: &Bound<'_, PyAny>) -> PyResult<Vec<Move>> {
     let items: Vec<Bound<'_, PyAny>> = actions
         .try_iter()
-        .map_err(|_| error(Kind::Input, "`actions` must be a sequence of ints or (d_azimuth, d_ring) pairs"))?
+        .map_err(|_| {
+            error(
+                Kind::Input,
+                "`actions` must be a sequence of ints or (d_azimuth, d_ring) pairs",
+            )
+        })?
         .collect::<PyResult<_>>()?;
     items
         .iter()
         .enumerate()
         .map(|(i, item)| {
             if let Ok(d) = item.extract::<i64>() {
-                return Ok(Move { d_azimuth: d, d_ring: 0 });
+                return Ok(Move {
+                    d_azimuth: d,
+                    d_ring: 0,
+                });
             }
             item.extract::<(i64, i64)>()
                 .map(|(d_azimuth, d_ring)| Move { d_azimuth, d_ring })
                 .map_err(|_| {
                     error(
                         Kind::Input,
-                        format!("`actions[{i}]` must be an int or a (d_azimuth, d_ring) pair of ints"),
+                        format!(
+                            "`actions[{i}]` must be an int or a (d_azimuth, d_ring) pair of ints"
+                        ),
                     )
                 })
         })
         .collect()
 }
 
-fn labels_dict<'py>(py: Python<'py>, labels: StepLabels, frame: usize, done: bool) -> PyResult<Bound<'py, PyDict>> {
+fn labels_dict<'py>(
+    py: Python<'py>,
+    labels: StepLabels,
+    frame: usize,
+    done: bool,
+) -> PyResult<Bound<'py, PyDict>> {
     let b = labels.num_envs;
     let m = labels.max_objects;
     let d = PyDict::new(py);
     d.set_item("view", to_numpy(py, labels.view, &[b])?)?;
     d.set_item("count", to_numpy(py, labels.count, &[b])?)?;
     d.set_item("object_shape", to_numpy(py, labels.object_shape, &[b, m])?)?;
-    d.set_item("object_colour", to_numpy(py, labels.object_colour, &[b, m])?)?;
-    d.set_item("object_position", to_numpy(py, labels.object_position, &[b, m, 3])?)?;
+    d.set_item(
+        "object_colour",
+        to_numpy(py, labels.object_colour, &[b, m])?,
+    )?;
+    d.set_item(
+        "object_position",
+        to_numpy(py, labels.object_position, &[b, m, 3])?,
+    )?;
     d.set_item("object_uv", to_numpy(py, labels.object_uv, &[b, m, 2])?)?;
-    d.set_item("object_in_frame", to_numpy(py, labels.object_in_frame, &[b, m])?)?;
-    d.set_item("object_visible_pixels", to_numpy(py, labels.object_visible_pixels, &[b, m])?)?;
+    d.set_item(
+        "object_in_frame",
+        to_numpy(py, labels.object_in_frame, &[b, m])?,
+    )?;
+    d.set_item(
+        "object_visible_pixels",
+        to_numpy(py, labels.object_visible_pixels, &[b, m])?,
+    )?;
     d.set_item("exists_query", to_numpy(py, labels.exists_query, &[b, 2])?)?;
     d.set_item("exists_answer", to_numpy(py, labels.exists_answer, &[b])?)?;
     d.set_item("locate_query", to_numpy(py, labels.locate_query, &[b, 2])?)?;
-    d.set_item("locate_answer", to_numpy(py, labels.locate_answer, &[b, 3])?)?;
+    d.set_item(
+        "locate_answer",
+        to_numpy(py, labels.locate_answer, &[b, 3])?,
+    )?;
     d.set_item("on_top_query", to_numpy(py, labels.on_top_query, &[b, 2])?)?;
-    d.set_item("on_top_answer", to_numpy(py, labels.on_top_answer, &[b, 2])?)?;
-    d.set_item("below_shape_query", to_numpy(py, labels.below_shape_query, &[b, 2])?)?;
-    d.set_item("below_shape_answer", to_numpy(py, labels.below_shape_answer, &[b])?)?;
+    d.set_item(
+        "on_top_answer",
+        to_numpy(py, labels.on_top_answer, &[b, 2])?,
+    )?;
+    d.set_item(
+        "below_shape_query",
+        to_numpy(py, labels.below_shape_query, &[b, 2])?,
+    )?;
+    d.set_item(
+        "below_shape_answer",
+        to_numpy(py, labels.below_shape_answer, &[b])?,
+    )?;
     d.set_item("screen_query", to_numpy(py, labels.screen_query, &[b, 2])?)?;
     d.set_item("screen_uv", to_numpy(py, labels.screen_uv, &[b, 2])?)?;
     d.set_item("screen_visible", to_numpy(py, labels.screen_visible, &[b])?)?;
@@ -111,16 +156,33 @@ impl PyBatchEnv {
                 usize::try_from(a).ok().filter(|&a| a < n).ok_or_else(|| {
                     error(
                         Kind::Action,
-                        format!("action {a} of env {env} is out of range: valid actions are 0..{n}"),
+                        format!(
+                            "action {a} of env {env} is out of range: valid actions are 0..{n}"
+                        ),
                     )
                 })
             })
             .collect()
     }
 
-    fn with_env<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut DynEnv) -> T + Send) -> PyResult<T> {
-        py.detach(|| self.inner.lock().ok().map(|mut env| f(&mut env)))
-            .ok_or_else(|| error(Kind::EpisodeState, "the env was poisoned by an earlier failure"))
+    fn with_env<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&mut DynEnv) -> T + Send,
+    ) -> PyResult<T> {
+        let result = py.detach(|| {
+            let start = Instant::now();
+            let out = self.inner.lock().ok().map(|mut env| f(&mut env));
+            self.core_seconds
+                .store(start.elapsed().as_secs_f64().to_bits(), Ordering::Relaxed);
+            out
+        });
+        result.ok_or_else(|| {
+            error(
+                Kind::EpisodeState,
+                "the env was poisoned by an earlier failure",
+            )
+        })
     }
 }
 
@@ -164,6 +226,7 @@ impl PyBatchEnv {
             config,
             env_config,
             source_info,
+            core_seconds: AtomicU64::new(0),
         })
     }
 
@@ -176,14 +239,22 @@ impl PyBatchEnv {
 
     /// Apply one action index per env → `(obs, labels)`. Out-of-range or mis-shaped actions
     /// raise `ActionError`; stepping past the last frame raises `EpisodeStateError`.
-    fn step<'py>(&self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
         let actions = self.actions_of(actions)?;
         let out = self.with_env(py, |env| env.step(&actions))?.py()?;
         output(py, out)
     }
 
     /// What `step(actions)` would observe, without moving → `(obs, labels)`.
-    fn peek<'py>(&self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+    fn peek<'py>(
+        &self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
         let actions = self.actions_of(actions)?;
         let out = self.with_env(py, |env| env.peek(&actions))?.py()?;
         output(py, out)
@@ -224,7 +295,13 @@ impl PyBatchEnv {
         if self.config.n_rings() == 1 {
             PyTuple::new(py, self.env_config.actions.iter().map(|m| m.d_azimuth))
         } else {
-            PyTuple::new(py, self.env_config.actions.iter().map(|m| (m.d_azimuth, m.d_ring)))
+            PyTuple::new(
+                py,
+                self.env_config
+                    .actions
+                    .iter()
+                    .map(|m| (m.d_azimuth, m.d_ring)),
+            )
         }
     }
     #[getter]
@@ -256,6 +333,12 @@ impl PyBatchEnv {
     #[getter]
     fn source_info(&self) -> String {
         self.source_info.clone()
+    }
+    /// Seconds the last `reset`/`step`/`peek` spent in the Rust core (with the GIL released);
+    /// the rest of its wall time is the binding's conversion work.
+    #[getter]
+    fn core_seconds(&self) -> f64 {
+        f64::from_bits(self.core_seconds.load(Ordering::Relaxed))
     }
     /// Frame number of the current episodes (0 after reset).
     fn frame(&self, py: Python<'_>) -> PyResult<usize> {

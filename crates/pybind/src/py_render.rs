@@ -77,7 +77,10 @@ impl PyRenderer {
         let rig = CameraRig::from_config(&scene.config);
         let world_from_camera: Vec<Mat4> = match (views, poses) {
             (Some(_), Some(_)) => {
-                return Err(error(Kind::Input, "pass either `views` or `poses`, not both"))
+                return Err(error(
+                    Kind::Input,
+                    "pass either `views` or `poses`, not both",
+                ))
             }
             (None, Some(poses)) => {
                 let array = as_array::<f32>(poses, "poses", "fiu", "float32")?;
@@ -98,7 +101,8 @@ impl PyRenderer {
                     .collect()
             }
             (views, None) => {
-                let views: Vec<i64> = views.unwrap_or_else(|| (0..rig.views.len() as i64).collect());
+                let views: Vec<i64> =
+                    views.unwrap_or_else(|| (0..rig.views.len() as i64).collect());
                 views
                     .iter()
                     .map(|&v| {
@@ -109,7 +113,10 @@ impl PyRenderer {
                             .ok_or_else(|| {
                                 error(
                                     Kind::Input,
-                                    format!("`views`: view {v} is outside the rig of {} views", rig.views.len()),
+                                    format!(
+                                        "`views`: view {v} is outside the rig of {} views",
+                                        rig.views.len()
+                                    ),
                                 )
                             })
                     })
@@ -117,7 +124,10 @@ impl PyRenderer {
             }
         };
         if world_from_camera.is_empty() {
-            return Err(error(Kind::Input, "`views`/`poses` is empty: nothing to render"));
+            return Err(error(
+                Kind::Input,
+                "`views`/`poses` is empty: nothing to render",
+            ));
         }
         let requests: Vec<RenderRequest<'_>> = world_from_camera
             .iter()
@@ -127,8 +137,18 @@ impl PyRenderer {
             })
             .collect();
         let frames = py
-            .detach(|| self.inner.lock().ok().map(|mut r| r.render(&rig.intrinsics, &requests)))
-            .ok_or_else(|| error(Kind::Render, "the renderer was poisoned by an earlier failure"))?
+            .detach(|| {
+                self.inner
+                    .lock()
+                    .ok()
+                    .map(|mut r| r.render(&rig.intrinsics, &requests))
+            })
+            .ok_or_else(|| {
+                error(
+                    Kind::Render,
+                    "the renderer was poisoned by an earlier failure",
+                )
+            })?
             .py()?;
         frames_dict(py, frames)
     }

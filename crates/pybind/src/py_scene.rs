@@ -2,7 +2,10 @@
 
 use std::sync::Arc;
 
-use circumspect_scene::{generate_scene as rust_generate_scene, generate_scenes, CameraRig, Scene, SceneConfig, ViewLabels};
+use circumspect_scene::{
+    generate_scene as rust_generate_scene, generate_scenes, CameraRig, Scene, SceneConfig,
+    ViewLabels,
+};
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -23,7 +26,10 @@ pub struct PySceneConfig {
     pub inner: SceneConfig,
 }
 
-fn config_from_fields(base: &SceneConfig, fields: Option<&Bound<'_, PyDict>>) -> PyResult<SceneConfig> {
+fn config_from_fields(
+    base: &SceneConfig,
+    fields: Option<&Bound<'_, PyDict>>,
+) -> PyResult<SceneConfig> {
     let mut map = match serde_json::to_value(base) {
         Ok(serde_json::Value::Object(map)) => map,
         _ => return Err(error(Kind::Config, "cannot serialise the base config")),
@@ -235,7 +241,11 @@ impl PyScene {
     /// The intrinsics matrix K, float32 `[3, 3]`.
     fn intrinsics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         let rig = CameraRig::from_config(&self.config);
-        to_numpy(py, rig.intrinsics.k_rows().into_iter().flatten().collect(), &[3, 3])
+        to_numpy(
+            py,
+            rig.intrinsics.k_rows().into_iter().flatten().collect(),
+            &[3, 3],
+        )
     }
     /// Per-object labels of one view: list of dicts (id, shape, colour,
     /// position_camera_base, uv, in_frame).
@@ -264,9 +274,16 @@ impl PyScene {
 /// Releases the GIL while settling.
 #[pyfunction]
 #[pyo3(signature = (config, seed = 0, index = 0))]
-pub fn generate_scene(py: Python<'_>, config: &PySceneConfig, seed: u64, index: u64) -> PyResult<PyScene> {
+pub fn generate_scene(
+    py: Python<'_>,
+    config: &PySceneConfig,
+    seed: u64,
+    index: u64,
+) -> PyResult<PyScene> {
     let inner = config.inner.clone();
-    let scene = py.detach(|| rust_generate_scene(&inner, seed, index)).py()?;
+    let scene = py
+        .detach(|| rust_generate_scene(&inner, seed, index))
+        .py()?;
     Ok(PyScene {
         scene: Arc::new(scene),
         config: inner,

@@ -163,7 +163,10 @@ impl SceneConfig {
     /// `InvalidConfig` naming the field.
     pub fn from_json_value(value: serde_json::Value) -> Result<Self, SceneError> {
         let serde_json::Value::Object(map) = value else {
-            return Err(invalid("config", "expected a JSON object of SceneConfig fields"));
+            return Err(invalid(
+                "config",
+                "expected a JSON object of SceneConfig fields",
+            ));
         };
         let defaults = serde_json::to_value(SceneConfig::default())
             .map_err(|e| invalid("config", e.to_string()))?;
@@ -181,7 +184,11 @@ impl SceneConfig {
             };
             let one = serde_json::json!({ field.as_str(): v });
             if let Err(e) = serde_json::from_value::<SceneConfig>(one) {
-                let name = FIELD_NAMES.iter().find(|n| **n == field.as_str()).copied().unwrap_or("config");
+                let name = FIELD_NAMES
+                    .iter()
+                    .find(|n| **n == field.as_str())
+                    .copied()
+                    .unwrap_or("config");
                 return Err(invalid(name, e.to_string()));
             }
         }
@@ -514,11 +521,32 @@ mod tests {
         let err = SceneConfig::from_json(r#"{"n_veiws": 3}"#).unwrap_err();
         assert!(err.to_string().contains("n_veiws"), "{err}");
         let err = SceneConfig::from_json(r#"{"n_views": "many"}"#).unwrap_err();
-        assert!(matches!(err, SceneError::InvalidConfig { field: "n_views", .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                SceneError::InvalidConfig {
+                    field: "n_views",
+                    ..
+                }
+            ),
+            "{err}"
+        );
         let err = SceneConfig::from_json(r#"{"setup": "spiral"}"#).unwrap_err();
-        assert!(matches!(err, SceneError::InvalidConfig { field: "setup", .. }), "{err}");
+        assert!(
+            matches!(err, SceneError::InvalidConfig { field: "setup", .. }),
+            "{err}"
+        );
         let err = SceneConfig::from_json("[1, 2]").unwrap_err();
-        assert!(matches!(err, SceneError::InvalidConfig { field: "config", .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                SceneError::InvalidConfig {
+                    field: "config",
+                    ..
+                }
+            ),
+            "{err}"
+        );
         let defaults = serde_json::to_value(SceneConfig::default()).unwrap();
         assert_eq!(defaults.as_object().unwrap().len(), FIELD_NAMES.len());
     }

@@ -64,7 +64,7 @@ class Args:
     max_minutes: float | None = None
     """Stop (with a checkpoint) after this many minutes of training, whatever ``updates`` says."""
     source: str = "live"
-    """``live`` (render on demand) or a dataset directory."""
+    """``live`` (render on demand, scenes reseeded per update) or a dataset directory (its scenes in order; one process)."""
     backend: str | None = None
     """Renderer backend passed to the env (None = its default)."""
     preset: str = "small"
@@ -250,7 +250,7 @@ def train(args: Args) -> Path:
         resolution=args.resolution,
         min_objects=args.min_objects,
         max_objects=args.max_objects,
-        seed=scene_seed(args.seed, 0, ranks.rank, ranks.world_size),
+        seed=scene_seed(args.seed, 0, ranks.rank, ranks.world_size) if args.source == "live" else args.seed,
         split="train",
         source=args.source,
         backend=args.backend,
@@ -265,6 +265,11 @@ def train(args: Args) -> Path:
         checkpoint.load_optimizer_state(optimizer, payload, ckpt_path)
         start_update = int(payload["state"]["update"])
         set_rng_states(payload["state"]["rng"][min(ranks.rank, len(payload["state"]["rng"]) - 1)], action_rng)
+    if args.source != "live":
+        if ranks.world_size > 1:
+            raise ValueError("distributed training needs source='live' (a dataset has one scene sequence)")
+        for _ in range(start_update):  # a resumed run continues after the scenes it has seen
+            env.reset()
     net: torch.nn.Module = model
     if ranks.world_size > 1:
         net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -318,7 +323,10 @@ def train(args: Args) -> Path:
         env_before = timer["env"]
         eps = rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor)
         t0 = time.perf_counter()
-        obs_labels = env.reset(seed=scene_seed(args.seed, update, ranks.rank, ranks.world_size))
+        if args.source == "live":
+            obs_labels = env.reset(seed=scene_seed(args.seed, update, ranks.rank, ranks.world_size))
+        else:  # a dataset holds one seed's scenes: walk them in order
+            obs_labels = env.reset()
         timer["env"] += time.perf_counter() - t0
         per_stream, deltas, q_taken, last_frame = run_episode(
             net, model, env, obs_labels, eps, action_rng, device, timer

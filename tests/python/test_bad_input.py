@@ -1,0 +1,217 @@
+"""Every public entry point with bad input: each raises the documented CircumspectError
+subclass with a message naming the problem; none panics, crashes or silently succeeds."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import circumspect as cs
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _no_panic(excinfo: pytest.ExceptionInfo[BaseException]) -> None:
+    assert "panicked" not in str(excinfo.value).lower()
+    assert type(excinfo.value).__name__ != "PanicException"
+
+
+@pytest.mark.parametrize(
+    ("fields", "needle"),
+    [
+        ({"min_objects": 0}, "min_objects"),
+        ({"min_objects": 4, "max_objects": 3}, "min_objects"),
+        ({"max_objects": 49}, "max_objects"),
+        ({"shapes": ["cube"], "colours": ["red"], "min_objects": 1, "max_objects": 2}, "max_objects"),
+        ({"stack_prob": -0.1}, "stack_prob"),
+        ({"stack_prob": float("inf")}, "stack_prob"),
+        ({"area_radius_m": 0.0}, "area_radius_m"),
+        ({"size_jitter": float("nan")}, "size_jitter"),
+        ({"object_size_m": "big"}, "object_size_m"),
+        ({"occluder_size_m": [0.3, 0.3]}, "occluder_size_m"),
+        ({"shapes": ["cube", "donut"]}, "shapes"),
+        ({"colours": ["grey"]}, "colours"),
+        ({"n_views": -3}, "n_views"),
+        ({"n_views": 2.5}, "n_views"),
+        ({"ring_radius_m": float("nan")}, "ring_radius_m"),
+        ({"elevations_deg": [95.0]}, "elevations_deg"),
+        ({"fov_y_deg": 0.0}, "fov_y_deg"),
+        ({"resolution": 0}, "resolution"),
+        ({"resolution": [64]}, "resolution"),
+        ({"resolution": "64x64"}, "resolution"),
+        ({"setup": None}, "setup"),
+        ({"nonsense": 1}, "nonsense"),
+        ({"seed": 3}, "seed"),
+    ],
+)
+def test_scene_config_rejects_bad_fields_by_name(fields: dict, needle: str) -> None:
+    with pytest.raises(cs.ConfigError, match=needle) as excinfo:
+        cs.SceneConfig(**fields)
+    assert isinstance(excinfo.value, ValueError)
+    _no_panic(excinfo)
+
+
+def test_scene_config_from_json_rejects_garbage() -> None:
+    for text in ["", "{", "[]", "null", '{"n_views": []}']:
+        with pytest.raises(cs.ConfigError):
+            cs.SceneConfig.from_json(text)
+
+
+def test_generate_scene_bad_arguments() -> None:
+    with pytest.raises(TypeError):
+        cs.generate_scene("plain", 0, 0)  # type: ignore[arg-type]
+    with pytest.raises(OverflowError):
+        cs.generate_scene(cs.SceneConfig(), -1, 0)
+    # A config that cannot be satisfied in the area is rejected before any work.
+    with pytest.raises(cs.ConfigError, match="area_radius_m"):
+        cs.SceneConfig(setup="occluder", area_radius_m=0.3)
+
+
+@pytest.fixture(scope="module")
+def scene() -> cs.Scene:
+    return cs.generate_scene(cs.SceneConfig(resolution=32), 0, 0)
+
+
+@pytest.fixture(scope="module")
+def renderer() -> cs.Renderer:
+    return cs.Renderer()
+
+
+def test_renderer_bad_input(renderer: cs.Renderer, scene: cs.Scene) -> None:
+    with pytest.raises(cs.InvalidInputError, match="backend"):
+        cs.Renderer(backend="metal")
+    with pytest.raises(cs.InvalidInputError, match="view -1"):
+        renderer.render(scene, views=[-1])
+    with pytest.raises(cs.InvalidInputError, match="empty"):
+        renderer.render(scene, views=[])
+    with pytest.raises(cs.InvalidInputError, match="poses"):
+        renderer.render(scene, poses=np.zeros((2, 3, 4)))
+    with pytest.raises(cs.InvalidInputError, match="poses"):
+        renderer.render(scene, poses=np.array([["a"] * 4] * 4))
+    nan_pose = np.eye(4)
+    nan_pose[0, 3] = np.nan
+    with pytest.raises(cs.InvalidInputError, match="world_from_camera"):
+        renderer.render(scene, poses=nan_pose[None])
+    singular = np.zeros((1, 4, 4))
+    with pytest.raises(cs.InvalidInputError, match="world_from_camera"):
+        renderer.render(scene, poses=singular)
+    with pytest.raises(TypeError):
+        renderer.render("scene")  # type: ignore[arg-type]
+
+
+def test_batch_env_bad_construction() -> None:
+    with pytest.raises(cs.InvalidInputError, match="num_envs"):
+        cs.BatchEnv(0)
+    with pytest.raises(cs.InvalidInputError, match="steps"):
+        cs.BatchEnv(1, steps=0)
+    with pytest.raises(cs.InvalidInputError, match="actions"):
+        cs.BatchEnv(1, actions=())
+    with pytest.raises(cs.InvalidInputError, match="actions"):
+        cs.BatchEnv(1, actions=(1.5, 2))
+    with pytest.raises(cs.InvalidInputError, match="actions"):
+        cs.BatchEnv(1, actions=((0, 1),))  # a ring move needs several rings
+    with pytest.raises(cs.InvalidInputError, match="split"):
+        cs.BatchEnv(1, split="val")
+    with pytest.raises(cs.InvalidInputError, match="backend"):
+        cs.BatchEnv(1, backend="directx")
+    with pytest.raises(cs.DatasetError) as excinfo:
+        cs.BatchEnv(1, source="/nonexistent/dump")
+    assert isinstance(excinfo.value, OSError)
+    assert "/nonexistent/dump" in str(excinfo.value)
+
+
+@pytest.mark.parametrize(
+    ("actions", "needle"),
+    [
+        (np.array([0, 1, 7]), "out of range"),
+        (np.array([0, -1, 2]), "out of range"),
+        (np.array([0, 1]), "shape"),
+        (np.array([[0, 1, 2]]), "shape"),
+        (np.array([0.0, 1.0, 2.0]), "dtype"),
+        (np.array(["a", "b", "c"]), "dtype"),
+        (np.array([True, False, True]), "dtype"),
+        ([0, 1, 2**40], "out of range"),
+        (None, "actions"),
+    ],
+)
+def test_batch_env_bad_actions(actions: object, needle: str) -> None:
+    env = cs.BatchEnv(3, config=cs.SceneConfig(resolution=16), steps=3)
+    env.reset(seed=0)
+    with pytest.raises(cs.ActionError, match=needle) as excinfo:
+        env.step(actions)
+    _no_panic(excinfo)
+    assert env.frame() == 0
+
+
+@pytest.mark.parametrize(
+    ("costs", "error", "needle"),
+    [
+        (np.array([[1.0, np.nan], [0.0, 1.0]]), cs.InvalidInputError, "NaN|nan"),
+        (np.array([[1.0, -np.inf], [0.0, 1.0]]), cs.InvalidInputError, "inf"),
+        (np.array([[np.inf, np.inf], [0.0, 1.0]]), cs.InfeasibleError, "nfeasible"),
+        (np.ones(3), cs.InvalidInputError, "costs"),
+        (np.ones((2, 2, 2, 2)), cs.InvalidInputError, "costs"),
+        (np.array([[1 + 2j]]), cs.InvalidInputError, "dtype"),
+        ("abc", cs.InvalidInputError, "costs"),
+    ],
+)
+def test_assignment_bad_input(costs: object, error: type, needle: str) -> None:
+    with pytest.raises(error, match=needle) as excinfo:
+        cs.linear_sum_assignment(costs)
+    _no_panic(excinfo)
+
+
+def test_assignment_empty_is_empty() -> None:
+    rows, cols = cs.linear_sum_assignment(np.zeros((0, 3)))
+    assert rows.shape == (0,) and cols.shape == (0,)
+
+
+def test_returns_and_success_bad_input() -> None:
+    with pytest.raises(cs.InvalidInputError, match="deltas"):
+        cs.mc_returns(np.ones(5, dtype=np.float32), 0.9)
+    with pytest.raises(cs.InvalidInputError):
+        cs.mc_returns(np.ones((2, 1), dtype=np.float32), 0.9)
+    with pytest.raises(cs.InvalidInputError, match="gamma"):
+        cs.mc_returns(np.ones((2, 3), dtype=np.float32), float("nan"))
+    with pytest.raises(cs.InvalidInputError, match="inf|finite"):
+        cs.rewards(np.array([[1.0, np.inf]], dtype=np.float32))
+    with pytest.raises(cs.InvalidInputError, match="pred"):
+        cs.success_rate(np.ones((2, 4)), np.ones((2, 5)))
+    with pytest.raises(cs.InvalidInputError, match="shape"):
+        cs.success_rate(np.array([[0.5, 0, 0, 0, 0]]), np.zeros((1, 5)))
+    with pytest.raises(cs.InvalidInputError, match="tol|tau"):
+        cs.success_rate(np.zeros((1, 5)), np.zeros((1, 5)), tau=-1.0)
+    with pytest.raises(cs.InvalidInputError):
+        cs.success_rate_batch([np.zeros((1, 5))], [])
+
+
+def test_cli_bad_input_exits_nonzero_with_a_message() -> None:
+    binary = ROOT / "target" / "release" / "circumspect"
+    if not binary.exists():
+        pytest.skip(f"{binary} not built (make builds it)")
+    cases = [
+        (["scene", "--setup", "spiral"], "--setup"),
+        (["scene", "--resolution", "0"], "resolution"),
+        (["render", "--out"], "--out"),
+        (["render", "--setup", "plain", "--backend", "metal", "--out", "/tmp/x"], "backend"),
+        (["nonsense"], "nonsense"),
+    ]
+    for args, needle in cases:
+        out = subprocess.run([str(binary), *args], capture_output=True, text=True, timeout=60)
+        assert out.returncode != 0, args
+        assert needle in out.stderr, (args, out.stderr)
+        assert "panicked" not in out.stderr, (args, out.stderr)
+
+
+def test_no_panic_exception_type_is_reachable() -> None:
+    # The hierarchy is rooted where the docs say.
+    for name in cs.errors.__all__:
+        cls = getattr(cs, name)
+        assert issubclass(cls, cs.CircumspectError)
+    assert issubclass(cs.DatasetError, OSError)
+    assert issubclass(cs.ConfigError, ValueError)
+    assert sys.modules["circumspect.errors"] is cs.errors
