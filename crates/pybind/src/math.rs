@@ -1,7 +1,7 @@
 //! `linear_sum_assignment`, `rewards`, `mc_returns`, `success_rate(_batch)`.
 
 use circumspect_episode::{
-    linear_sum_assignment_batch_with, mc_returns as rust_mc_returns, rewards as rust_rewards,
+    linear_sum_assignment_batch_with, CostScalar, mc_returns as rust_mc_returns, rewards as rust_rewards,
     success_rate_batch as rust_success_rate_batch, ObjectGuess, Objective, Parallelism,
 };
 use numpy::PyArrayDyn;
@@ -14,8 +14,8 @@ use crate::errors::{error, IntoPyErr, Kind};
 /// Solve the linear sum assignment problem (minimum cost), like
 /// `scipy.optimize.linear_sum_assignment`.
 ///
-/// `costs` is a 2-D `[R, C]` matrix or a batch `[B, R, C]` of matrices (float or int;
-/// copied to a contiguous float64 array when it is not one). `+inf` forbids a pair; NaN or
+/// `costs` is a 2-D `[R, C]` matrix or a batch `[B, R, C]` of matrices: float32 is solved
+/// as is, other float or int dtypes as float64 (non-contiguous input is copied). `+inf` forbids a pair; NaN or
 /// `-inf` raise `InvalidInputError`; no complete assignment → `InfeasibleError`.
 /// Returns `(row_ind, col_ind)` int64 arrays: `[k]` each for a matrix, `[B, k]` for a batch,
 /// `k = min(R, C)`, rows ascending. Releases the GIL while solving.
@@ -24,7 +24,24 @@ pub fn linear_sum_assignment<'py>(
     py: Python<'py>,
     costs: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    let array = as_array::<f64>(costs, "costs", "fiub", "float64")?;
+    // float32 input is solved as float32 (no conversion); everything else as float64.
+    let is_f32 = costs
+        .getattr("dtype")
+        .and_then(|d| d.str().map(|s| s.to_string()))
+        .is_ok_and(|d| d == "float32");
+    if is_f32 {
+        solve_assignment::<f32>(py, costs, "float32")
+    } else {
+        solve_assignment::<f64>(py, costs, "float64")
+    }
+}
+
+fn solve_assignment<'py, T: numpy::Element + CostScalar>(
+    py: Python<'py>,
+    costs: &Bound<'py, PyAny>,
+    dtype: &str,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let array = as_array::<T>(costs, "costs", "fiub", dtype)?;
     let shape = shape_of(&array);
     let (batch, rows, cols, single) = match shape.as_slice() {
         [r, c] => (1, *r, *c, true),
