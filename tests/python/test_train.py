@@ -21,8 +21,8 @@ if str(TRAIN_SRC) not in sys.path:
 cs = pytest.importorskip("circumspect")
 torch = pytest.importorskip("torch")
 
-from circumspect_train import checkpoint, rl, streams
-from circumspect_train.model import (
+from circumspect_train import checkpoint, rl, streams  # noqa: E402
+from circumspect_train.model import (  # noqa: E402
     NUM_COLOURS,
     NUM_SHAPES,
     HeadOutputs,
@@ -30,7 +30,7 @@ from circumspect_train.model import (
     SceneModel,
     model_config,
 )
-from circumspect_train.train import Args, train
+from circumspect_train.train import Args, train  # noqa: E402
 
 TINY_MODEL = [
     "--cnn-channels", "4", "4", "8", "8", "8",
@@ -67,16 +67,12 @@ def tiny_args(tmp_path: Path, **overrides: object) -> Args:
 
 def subprocess_env() -> dict[str, str]:
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(
-        p for p in (str(TRAIN_SRC), env.get("PYTHONPATH", "")) if p
-    )
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(TRAIN_SRC), env.get("PYTHONPATH", "")) if p)
     env["OMP_NUM_THREADS"] = "1"
     return env
 
 
-def run_module(
-    args: list[str], timeout: float = 240
-) -> subprocess.CompletedProcess[str]:
+def run_module(args: list[str], timeout: float = 240) -> subprocess.CompletedProcess[str]:
     proc = subprocess.run(
         [sys.executable, *args],
         env=subprocess_env(),
@@ -113,9 +109,7 @@ def test_epsilon_greedy_extremes() -> None:
     assert greedy.tolist() == [1, 0] * 500
     random = rl.epsilon_greedy(q, 1.0, gen)
     counts = np.bincount(random.numpy(), minlength=3)
-    assert (
-        counts.min() > 250
-    )  # about 333 each; argmax alone would give none to action 2
+    assert counts.min() > 250  # about 333 each; argmax alone would give none to action 2
 
 
 def test_q_targets_equal_mc_returns() -> None:
@@ -136,9 +130,7 @@ def test_q_targets_equal_mc_returns() -> None:
 # --- enumerate stream ----------------------------------------------------------------
 
 
-def random_frame(
-    rng: np.random.Generator, batch: int, m: int
-) -> tuple[HeadOutputs, dict]:
+def random_frame(rng: np.random.Generator, batch: int, m: int) -> tuple[HeadOutputs, dict]:
     def t(*shape: int) -> torch.Tensor:
         return torch.as_tensor(rng.normal(size=shape), dtype=torch.float32)
 
@@ -212,9 +204,7 @@ def test_enumerate_matching_minimises_total_distance() -> None:
     rng = np.random.default_rng(11)
     out, labels = random_frame(rng, batch=8, m=6)
     lab = frame_labels_from(labels)
-    env, slot, obj = streams.match_objects(
-        out.enum_position, lab.object_position, lab.object_shape >= 0
-    )
+    env, slot, obj = streams.match_objects(out.enum_position, lab.object_position, lab.object_shape >= 0)
     for b in range(8):
         g = int(labels["count"][b])
         pred = out.enum_position[b, :g].numpy()
@@ -223,9 +213,7 @@ def test_enumerate_matching_minimises_total_distance() -> None:
         rows, cols = scipy_optimize.linear_sum_assignment(cost)
         mine = env == b
         assert sorted(slot[mine]) == list(range(g))
-        assert cost[slot[mine], obj[mine]].sum() == pytest.approx(
-            cost[rows, cols].sum(), rel=1e-6
-        )
+        assert cost[slot[mine], obj[mine]].sum() == pytest.approx(cost[rows, cols].sum(), rel=1e-6)
 
 
 def test_enumerate_loss_is_low_for_a_perfect_answer_in_any_slot_order() -> None:
@@ -253,6 +241,21 @@ def test_enumerate_loss_is_low_for_a_perfect_answer_in_any_slot_order() -> None:
     loss = streams.enumerate_loss(perfect, frame_labels_from(labels))
     assert loss.max().item() < 1e-6
     assert streams.enumerate_loss(out, frame_labels_from(labels)).min().item() > 1.0
+
+
+def test_evaluation_batchnorm_uses_batch_statistics_and_keeps_running_ones() -> None:
+    model = SceneModel(model_config("small", resolution=(32, 32), cnn_channels=(4, 4, 8, 8, 8)))
+    model.eval()
+    model.use_batch_statistics()
+    before = {k: v.clone() for k, v in model.state_dict().items() if "running" in k}
+    frame = torch.rand(4, 4, 32, 32) * 5.0
+    with torch.no_grad():
+        s, _ = model.step(frame, None)
+    # the last batchnorm normalises over the batch: zero mean, unit variance per feature
+    torch.testing.assert_close(s.mean(dim=0), torch.zeros(s.shape[1]), atol=1e-4, rtol=0)
+    for key, value in model.state_dict().items():
+        if "running" in key:
+            torch.testing.assert_close(value, before[key], rtol=0, atol=0)
 
 
 # --- training runs -------------------------------------------------------------------
@@ -331,15 +334,9 @@ def test_torchrun_two_processes_gloo(tmp_path: Path) -> None:
 
 def test_resume_continues_the_same_run(tmp_path: Path) -> None:
     torch.set_num_threads(1)
-    straight = train(
-        tiny_args(tmp_path, run_name="straight", updates=4, checkpoint_every=2)
-    )
+    straight = train(tiny_args(tmp_path, run_name="straight", updates=4, checkpoint_every=2))
     train(tiny_args(tmp_path, run_name="resumed", updates=2, checkpoint_every=2))
-    resumed = train(
-        tiny_args(
-            tmp_path, run_name="resumed", updates=4, checkpoint_every=2, resume=True
-        )
-    )
+    resumed = train(tiny_args(tmp_path, run_name="resumed", updates=4, checkpoint_every=2, resume=True))
     a = checkpoint.load(straight / "checkpoint.pt")
     b = checkpoint.load(resumed / "checkpoint.pt")
     assert a["state"]["update"] == b["state"]["update"] == 4
@@ -350,31 +347,25 @@ def test_resume_continues_the_same_run(tmp_path: Path) -> None:
     assert opt_a.keys() == opt_b.keys()
     for index, state in opt_a.items():
         assert float(state["step"]) == float(opt_b[index]["step"]) == 4.0
-        torch.testing.assert_close(
-            opt_b[index]["exp_avg"], state["exp_avg"], rtol=0, atol=1e-6
-        )
-        torch.testing.assert_close(
-            opt_b[index]["exp_avg_sq"], state["exp_avg_sq"], rtol=0, atol=1e-8
-        )
+        torch.testing.assert_close(opt_b[index]["exp_avg"], state["exp_avg"], rtol=0, atol=1e-6)
+        torch.testing.assert_close(opt_b[index]["exp_avg_sq"], state["exp_avg_sq"], rtol=0, atol=1e-8)
 
 
 def test_mismatched_checkpoint_raises_checkpoint_error(tmp_path: Path) -> None:
     torch.set_num_threads(1)
-    run_dir = train(
-        tiny_args(tmp_path, run_name="mismatch", updates=1, checkpoint_every=1)
-    )
+    run_dir = train(tiny_args(tmp_path, run_name="mismatch", updates=1, checkpoint_every=1))
     path = run_dir / "checkpoint.pt"
     payload = checkpoint.load(path)
-    wider = SceneModel(model_config("small", resolution=(32, 32), cnn_channels=(4, 4, 8, 8, 8), lstm_hidden=32,
-                                    fc_width=16, embedding=16, head_hidden=16, decoder_hidden=16))  # fmt: skip
+    wider = SceneModel(
+        model_config(
+            "small", resolution=(32, 32), cnn_channels=(4, 4, 8, 8, 8), lstm_hidden=32,
+            fc_width=16, embedding=16, head_hidden=16, decoder_hidden=16,
+        )
+    )  # fmt: skip
     with pytest.raises(checkpoint.CheckpointError, match=r"lstm\.weight_ih"):
         checkpoint.load_model_state(wider, payload, path)
     with pytest.raises(checkpoint.CheckpointError, match="does not fit"):
-        train(
-            tiny_args(
-                tmp_path, run_name="mismatch", updates=2, lstm_hidden=32, resume=True
-            )
-        )
+        train(tiny_args(tmp_path, run_name="mismatch", updates=2, lstm_hidden=32, resume=True))
     bogus = tmp_path / "bogus.pt"
     bogus.write_bytes(b"not a checkpoint")
     with pytest.raises(checkpoint.CheckpointError, match="cannot read"):

@@ -73,15 +73,19 @@ def main(argv: list[str] | None = None) -> None:
     args = parse(BenchArgs, __doc__.splitlines()[0] if __doc__ else "", argv)
     torch.set_num_threads(args.threads)
     train_args = Args(
-        exp_name="bench", runs_dir=args.runs_dir, seed=args.seed, setup=args.setup, resolution=args.resolution,
-        steps=args.steps, num_envs=args.num_envs, updates=100_000, max_minutes=args.minutes,
+        exp_name="bench", runs_dir=args.runs_dir, seed=args.seed, setup=args.setup,
+        resolution=args.resolution, steps=args.steps, num_envs=args.num_envs, updates=100_000,
+        max_minutes=args.minutes,
         checkpoint_every=100_000, threads=args.threads,
     )  # fmt: skip
     run_dir = train(train_args)
     history = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     w = min(args.window, max(1, len(history) // 2))
     losses = {
-        s: (np.mean([h[f"losses/{s}"] for h in history[:w]]), np.mean([h[f"losses/{s}"] for h in history[-w:]]))
+        s: (
+            np.mean([h[f"losses/{s}"] for h in history[:w]]),
+            np.mean([h[f"losses/{s}"] for h in history[-w:]]),
+        )
         for s in (*STREAMS, "supervised", "q")
     }
     summary = json.loads((run_dir / "train_summary.json").read_text())
@@ -120,14 +124,21 @@ def main(argv: list[str] | None = None) -> None:
     }
     Path(run_dir / "benchmark.json").write_text(json.dumps(report, indent=2))
     print(f"{report['updates']} updates ({report['episodes']} episodes) in {report['train_seconds']:.0f} s: "
-          f"{report['episodes_per_s']:.2f} episodes/s, {100 * report['env_time_share']:.0f}% in env step+render; "
+          f"{report['episodes_per_s']:.2f} episodes/s, "
+          f"{100 * report['env_time_share']:.0f}% in env step+render; "
           f"env alone {report['env_only_episodes_per_s']:.1f} episodes/s")  # fmt: skip
     print(f"{'stream':<12}{'first':>9}{'last':>9}")
     for k, (a, b) in losses.items():
         print(f"{k:<12}{a:9.3f}{b:9.3f}")
-    print(f"count acc (last frame, static+2) {report['count_acc_last_frame']:.3f} vs chance {count_chance:.3f}")
-    print(f"exists acc (last frame, static+2) {report['exists_acc_last_frame']:.3f} vs chance {exists_chance:.3f}")
-    print("success rate (static+2) per frame:", " ".join(f"{v:.3f}" for v in report["success_rate_static2"]))
+    print(
+        f"count acc (last frame, static+2) {report['count_acc_last_frame']:.3f}",
+        f"vs chance {count_chance:.3f}",
+    )
+    print(
+        f"exists acc (last frame, static+2) {report['exists_acc_last_frame']:.3f}",
+        f"vs chance {exists_chance:.3f}",
+    )
+    print("success rate (static+2) per frame:", *(f"{v:.3f}" for v in report["success_rate_static2"]))
 
 
 if __name__ == "__main__":

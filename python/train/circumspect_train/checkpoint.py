@@ -24,7 +24,11 @@ class CheckpointError(RuntimeError):
 
 
 def save(
-    path: Path, model: nn.Module, config: ModelConfig, optimizer: torch.optim.Optimizer | None, state: dict[str, Any]
+    path: Path,
+    model: nn.Module,
+    config: ModelConfig,
+    optimizer: torch.optim.Optimizer | None,
+    state: dict[str, Any],
 ) -> None:
     """Write ``model`` (+ its config), ``optimizer`` and the run ``state`` to ``path`` atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)

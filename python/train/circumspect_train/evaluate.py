@@ -2,7 +2,9 @@
 
 For each policy — ``random``, ``static+1``, ``static+2``, ``static+5``, ``greedy`` (argmax Q)
 and ``oracle`` (peek every action, take the one whose next frame gives the lowest true δ) —
-every policy sees the same test scenes from the same start views. After each of the T frames
+every policy sees the same test scenes from the same start views. Batchnorm normalises
+with the statistics of the current frame's batch of episodes, as in training
+(:meth:`SceneModel.use_batch_statistics`). After each of the T frames
 we record the enumerate stream's success rate (``circumspect.success_rate_batch``, positions
 in the current camera-base frame) and every stream's accuracy or error. Written as
 ``success.csv``, ``streams.csv``, ``eval.json`` and the plot ``success.png``.
@@ -114,6 +116,7 @@ def evaluate_policy(
 ) -> dict[str, Any]:
     """Per-frame success rate, δ and stream metrics of ``policy`` over ``rounds`` batches."""
     model.eval()
+    model.use_batch_statistics()
     rng = np.random.default_rng(seed)
     steps = env.steps
     success = np.zeros((rounds * env.num_envs, steps))
@@ -128,7 +131,9 @@ def evaluate_policy(
             lab = streams.frame_labels(labels, model.config.resolution, device)
             s, next_state = model.step(frame_tensor(obs, model.config.depth_scale_m, device), state)
             out = model.heads(s, lab.queries)
-            success[rows, i] = cs.success_rate_batch(streams.enumerated_objects(out), streams.true_objects(labels), tau)
+            success[rows, i] = cs.success_rate_batch(
+                streams.enumerated_objects(out), streams.true_objects(labels), tau
+            )
             deltas[rows, i] = streams.delta(streams.stream_losses(out, lab)).cpu().numpy()
             for name, value in streams.stream_metrics(out, lab, model.config.resolution).items():
                 metrics.setdefault(name, np.zeros_like(success))[rows, i] = value
@@ -140,7 +145,10 @@ def evaluate_policy(
             state = next_state
     with np.errstate(all="ignore"):
         stream_table = {
-            name: [float(v) for v in (np.nanmean(values, axis=0) if np.isfinite(values).any() else values[0] * np.nan)]
+            name: [
+                float(v)
+                for v in (np.nanmean(values, axis=0) if np.isfinite(values).any() else values[0] * np.nan)
+            ]
             for name, values in metrics.items()
         }
     return {
@@ -187,7 +195,9 @@ def format_table(results: dict[str, Any]) -> str:
 def evaluate(args: EvalArgs) -> dict[str, Any]:
     """Evaluate every policy of ``args`` and write the outputs; returns the results dict."""
     torch.set_num_threads(args.threads)
-    device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device)
+    device = torch.device(
+        ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    )
     ckpt_path = Path(args.checkpoint)
     payload = checkpoint.load(ckpt_path, map_location=device)
     config = checkpoint.model_config_of(payload)

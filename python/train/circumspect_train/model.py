@@ -205,7 +205,7 @@ class SceneModel(nn.Module):
         self.q_head = _mlp(e, hh, config.n_actions)
 
     def step(self, frame: torch.Tensor, state: LstmState | None) -> tuple[torch.Tensor, LstmState]:
-        """One frame [B, 4, H, W] (``envs.frame_tensor``) → scene embedding s_i [B, E] and the next LSTM state."""
+        """One frame [B, 4, H, W] (``envs.frame_tensor``) → embedding s_i [B, E] and the next LSTM state."""
         features = self.cnn(frame)
         h, c = self.lstm(features, state)
         return self.embed(h), (h, c)
@@ -233,6 +233,20 @@ class SceneModel(nn.Module):
             enum_continue=enum[..., -1],
             q=self.q_head(s),
         )
+
+    def use_batch_statistics(self) -> None:
+        """Let batchnorm normalise with each batch's own statistics, also outside training.
+
+        Frame i of an episode batch is normalised over the envs of that batch, in training and
+        in evaluation alike. The running averages that ``eval()`` would use mix the statistics
+        of every frame of a recurrent rollout and fit none of them (on a trained ``small``
+        model they raised δ from about 10 to over 100), so evaluation uses this instead. The
+        running averages are frozen (momentum 0), so evaluating does not change the model.
+        """
+        for module in self.modules():
+            if isinstance(module, nn.BatchNorm1d):
+                module.train()
+                module.momentum = 0.0
 
     def forward(
         self, frame: torch.Tensor, state: LstmState | None = None

@@ -16,7 +16,14 @@ def plot_success(success: dict[str, list[float]], path: Path, title: str) -> Non
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
     for policy, values in success.items():
         frames = range(1, len(values) + 1)
-        ax.plot(frames, values, marker="o", markersize=3, label=policy, linestyle="--" if policy == "oracle" else "-")
+        ax.plot(
+            frames,
+            values,
+            marker="o",
+            markersize=3,
+            label=policy,
+            linestyle="--" if policy == "oracle" else "-",
+        )
     ax.set_xlabel("frames seen")
     ax.set_ylabel("success rate (enumerate)")
     ax.set_ylim(0.0, max(0.05, min(1.0, 1.1 * max((max(v) for v in success.values() if v), default=1.0))))

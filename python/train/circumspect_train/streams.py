@@ -47,7 +47,9 @@ class FrameLabels(NamedTuple):
     """[B] float 0/1."""
 
 
-def frame_labels(labels: dict[str, np.ndarray], resolution: tuple[int, int], device: torch.device) -> FrameLabels:
+def frame_labels(
+    labels: dict[str, np.ndarray], resolution: tuple[int, int], device: torch.device
+) -> FrameLabels:
     """Convert the env's label arrays of one frame into :class:`FrameLabels`."""
 
     def t(name: str, dtype: torch.dtype) -> torch.Tensor:
@@ -84,7 +86,11 @@ def frame_labels(labels: dict[str, np.ndarray], resolution: tuple[int, int], dev
 def cat_labels(frames: list[FrameLabels]) -> FrameLabels:
     """Concatenate the labels of several frames along the batch axis (frame-major)."""
     queries = Queries(*(torch.cat([f.queries[k] for f in frames]) for k in range(len(Queries._fields))))
-    fields = {name: torch.cat([getattr(f, name) for f in frames]) for name in FrameLabels._fields if name != "queries"}
+    fields = {
+        name: torch.cat([getattr(f, name) for f in frames])
+        for name in FrameLabels._fields
+        if name != "queries"
+    }
     return FrameLabels(queries=queries, **fields)
 
 
@@ -147,7 +153,8 @@ def stream_losses(out: HeadOutputs, lab: FrameLabels) -> dict[str, torch.Tensor]
         "locate": (out.locate - lab.locate_answer).abs().sum(dim=1),
         "on_top": F.cross_entropy(out.on_top, lab.on_top_class, reduction="none"),
         "below_shape": F.cross_entropy(out.below_shape, lab.below_shape_class, reduction="none"),
-        "screen": screen_uv + F.binary_cross_entropy_with_logits(out.screen_visible, visible, reduction="none"),
+        "screen": screen_uv
+        + F.binary_cross_entropy_with_logits(out.screen_visible, visible, reduction="none"),
     }
 
 
@@ -180,7 +187,9 @@ def true_objects(labels: dict[str, np.ndarray]) -> list[np.ndarray]:
     for b in range(shape.shape[0]):
         keep = shape[b] >= 0
         out.append(
-            np.concatenate([shape[b, keep, None], colour[b, keep, None], pos[b, keep]], axis=1).astype(np.float64)
+            np.concatenate([shape[b, keep, None], colour[b, keep, None], pos[b, keep]], axis=1).astype(
+                np.float64
+            )
         )
     return out
 

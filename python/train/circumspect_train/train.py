@@ -64,7 +64,7 @@ class Args:
     max_minutes: float | None = None
     """Stop (with a checkpoint) after this many minutes of training, whatever ``updates`` says."""
     source: str = "live"
-    """``live`` (render on demand, scenes reseeded per update) or a dataset directory (its scenes in order; one process)."""
+    """``live`` (render on demand, reseeded per update) or a dataset directory (in order; one process)."""
     backend: str | None = None
     """Renderer backend passed to the env (None = its default)."""
     preset: str = "small"
@@ -218,7 +218,9 @@ def run_episode(
     out = model.heads(torch.cat(embeddings), lab.queries)
     per_stream = {name: value.view(steps, batch) for name, value in streams.stream_losses(out, lab).items()}
     deltas = torch.stack(list(per_stream.values())).sum(dim=0)
-    metrics = {k: v.reshape(steps, batch)[-1] for k, v in streams.stream_metrics(out, lab, config.resolution).items()}
+    metrics = {
+        k: v.reshape(steps, batch)[-1] for k, v in streams.stream_metrics(out, lab, config.resolution).items()
+    }
     return per_stream, deltas, torch.stack(q_taken, dim=1), metrics
 
 
@@ -282,7 +284,9 @@ def train(args: Args) -> Path:
         kept = []
         if args.resume and metrics_path.is_file():
             kept = [
-                line for line in metrics_path.read_text().splitlines() if json.loads(line)["update"] <= start_update
+                line
+                for line in metrics_path.read_text().splitlines()
+                if json.loads(line)["update"] <= start_update
             ]
         metrics_path.write_text("".join(line + "\n" for line in kept))
         writer.add_text("args", "\n".join(f"{k}: {v}" for k, v in asdict(args).items()), start_update)
