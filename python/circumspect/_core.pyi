@@ -2,10 +2,29 @@
 
 from collections.abc import Sequence
 from os import PathLike
-from typing import Any
+from typing import Any, final
 
 import numpy as np
 import numpy.typing as npt
+
+__all__ = [
+    "__version__",
+    "SHAPES",
+    "COLOURS",
+    "NUM_SHAPES",
+    "NUM_COLOURS",
+    "SceneConfig",
+    "Scene",
+    "Renderer",
+    "BatchEnv",
+    "generate_scene",
+    "generate_scenes_batch",
+    "linear_sum_assignment",
+    "rewards",
+    "mc_returns",
+    "success_rate",
+    "success_rate_batch",
+]
 
 __version__: str
 SHAPES: list[str]
@@ -13,16 +32,17 @@ COLOURS: list[str]
 NUM_SHAPES: int
 NUM_COLOURS: int
 
+@final
 class SceneConfig:
     """Configuration of the scene generator and camera rig: ``SceneConfig(**fields)``."""
 
-    def __init__(self, **fields: Any) -> None: ...
+    def __new__(cls, **fields: Any) -> SceneConfig: ...
     def replace(self, **fields: Any) -> SceneConfig: ...
     def to_json(self) -> str: ...
     @staticmethod
     def from_json(text: str) -> SceneConfig: ...
     def to_dict(self) -> dict[str, Any]: ...
-    def __eq__(self, other: object) -> bool: ...
+    def __eq__(self, other: object, /) -> bool: ...
     def __reduce__(self) -> tuple[Any, tuple[str]]: ...
     @property
     def setup(self) -> str: ...
@@ -59,6 +79,7 @@ class SceneConfig:
     @property
     def total_views(self) -> int: ...
 
+@final
 class Scene:
     """A settled scene: objects, stacking relation, occluder, and its config's camera rig."""
 
@@ -83,10 +104,11 @@ class Scene:
     def view_labels(self, view: int) -> list[dict[str, Any]]: ...
     def to_json(self) -> str: ...
 
+@final
 class Renderer:
     """Headless RGB-D + instance-mask renderer on a hardware or software adapter."""
 
-    def __init__(self, backend: str | None = None) -> None: ...
+    def __new__(cls, backend: str | None = None) -> Renderer: ...
     @property
     def adapter_info(self) -> dict[str, Any]: ...
     def render(
@@ -96,11 +118,12 @@ class Renderer:
         poses: npt.ArrayLike | None = None,
     ) -> dict[str, npt.NDArray[Any]]: ...
 
+@final
 class BatchEnv:
     """``num_envs`` active-vision episodes stepped together."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         num_envs: int,
         config: SceneConfig | None = None,
         steps: int = 14,
@@ -109,7 +132,7 @@ class BatchEnv:
         split: str = "train",
         source: str | PathLike[str] = "live",
         backend: str | None = None,
-    ) -> None: ...
+    ) -> BatchEnv: ...
     def reset(self, seed: int | None = None) -> tuple[dict[str, npt.NDArray[Any]], dict[str, Any]]: ...
     def step(self, actions: npt.ArrayLike) -> tuple[dict[str, npt.NDArray[Any]], dict[str, Any]]: ...
     def peek(self, actions: npt.ArrayLike) -> tuple[dict[str, npt.NDArray[Any]], dict[str, Any]]: ...

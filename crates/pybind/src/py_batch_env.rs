@@ -189,7 +189,8 @@ impl PyBatchEnv {
 #[pymethods]
 impl PyBatchEnv {
     #[new]
-    #[pyo3(signature = (num_envs, config = None, steps = 14, actions = None, seed = 0, split = "train", source = std::path::PathBuf::from("live"), backend = None))]
+    #[pyo3(signature = (num_envs, config = None, steps = 14, actions = None, seed = 0, split = "train", source = std::path::PathBuf::from("live"), backend = None),
+        text_signature = "(num_envs, config=None, steps=14, actions=None, seed=0, split='train', source='live', backend=None)")]
     #[allow(clippy::too_many_arguments)] // mirrors the documented Python signature
     fn new(
         py: Python<'_>,

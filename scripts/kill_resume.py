@@ -1,0 +1,440 @@
+#!/usr/bin/env python3
+"""Kill/resume fault test (issue #8, SPEC §10: "an interrupted dump or training run resumes
+where it stopped").
+
+Two experiments, each seeded (``--seed``) so that the kill points are reproducible:
+
+train
+    A tiny ``circumspect-train`` run (small CNN, 2 envs, 3 frames, checkpoint every update)
+    is run uninterrupted twice (reference A and B; B tells whether CPU training is
+    bit-deterministic at all). Then the same run is started, SIGKILLed after a random delay,
+    restarted with ``--resume`` (or fresh, if it died before its first checkpoint), killed
+    again, ... ``--kills`` times, and finally run to completion. The resumed run must reach
+    the same final update count; if A and B agree bit for bit, the resumed run's final
+    weights, optimizer state and per-update loss metrics must equal A's bit for bit too,
+    otherwise they are compared with a tolerance and the spread of A vs B is reported.
+
+dump
+    ``circumspect dump --setup plain --scenes 20 --shard-size 5 --seed 1`` into a reference
+    directory, uninterrupted; then into a second directory, SIGKILLed at random points and
+    re-run until it exits 0. The manifests (every shard's file, scene range, size and
+    SHA-256) must be equal, each shard file's SHA-256 must match its manifest entry, and no
+    ``.partial``/``.tmp`` file may be left behind. Skipped (reported as SKIPPED) when the
+    binary has no ``dump`` subcommand, unless ``--require-dump``.
+
+Exit status: 0 when every experiment that ran passed, 1 on any mismatch or failure.
+Run via ``make kill-test`` or ``python scripts/kill_resume.py --help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+
+# Metrics that measure time, not learning: they differ between any two runs.
+TIMING_METRICS = {"charts/episodes_per_s", "charts/env_time_share"}
+
+
+def log(msg: str) -> None:
+    print(f"[kill_resume {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+class Failure(Exception):
+    """A mismatch or an unexpected failure; the script exits 1."""
+
+
+# --- running and killing -------------------------------------------------------------------
+
+
+def run_to_end(cmd: list[str], logfile: Path, timeout: float, watch: Path | None = None) -> tuple[float, float]:
+    """Run ``cmd`` to completion (its output appended to ``logfile``).
+
+    Returns (wall seconds, seconds until ``watch`` first existed, or the wall time).
+    """
+    t0 = time.monotonic()
+    first = None
+    with logfile.open("ab") as out:
+        out.write(f"\n$ {' '.join(cmd)}\n".encode())
+        out.flush()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True)
+        while proc.poll() is None:
+            if first is None and watch is not None and watch.exists():
+                first = time.monotonic() - t0
+            if time.monotonic() - t0 > timeout:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+                raise Failure(f"timed out after {timeout:.0f}s: {' '.join(cmd)} (log: {logfile})")
+            time.sleep(0.05)
+    dt = time.monotonic() - t0
+    if proc.returncode != 0:
+        raise Failure(f"exit {proc.returncode} after {dt:.1f}s: {' '.join(cmd)} (log: {logfile})")
+    return dt, dt if first is None else first
+
+
+def run_and_kill(cmd: list[str], logfile: Path, delay: float) -> tuple[bool, int]:
+    """Start ``cmd``, SIGKILL its process group after ``delay`` seconds unless it exits first.
+
+    Returns (killed, returncode); killed is False when the process finished on its own.
+    """
+    with logfile.open("ab") as out:
+        out.write(f"\n$ {' '.join(cmd)}   # SIGKILL after {delay:.2f}s\n".encode())
+        out.flush()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True)
+        try:
+            rc = proc.wait(timeout=delay)
+            return False, rc
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            rc = proc.wait()
+            out.write(f"# killed (rc {rc})\n".encode())
+            # rc 0: it exited on its own between the timeout and the signal.
+            return rc != 0, rc
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+# --- training ------------------------------------------------------------------------------
+
+
+def train_command(args: argparse.Namespace) -> list[str]:
+    exe = shutil.which("circumspect-train", path=str(Path(sys.executable).parent)) or shutil.which(
+        "circumspect-train"
+    )
+    if exe:
+        return [exe]
+    # Not installed as a console script: run the module from the source tree.
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO / "python/train"), os.environ.get("PYTHONPATH")]))
+    return [sys.executable, "-m", "circumspect_train.train"]
+
+
+def train_flags(runs_dir: Path, name: str, updates: int) -> list[str]:
+    return [
+        "--runs-dir", str(runs_dir),
+        "--run-name", name,
+        "--seed", "7",
+        "--setup", "plain",
+        "--min-objects", "1",
+        "--max-objects", "2",
+        "--resolution", "32",
+        "--steps", "3",
+        "--num-envs", "2",
+        "--updates", str(updates),
+        "--checkpoint-every", "1",
+        "--cnn-channels", "4", "4", "8", "8", "8",
+        "--lstm-hidden", "16",
+        "--fc-width", "16",
+        "--embedding", "16",
+        "--head-hidden", "16",
+        "--decoder-hidden", "16",
+        "--eps-decay", "0.9",
+        "--device", "cpu",
+        "--threads", "1",
+        "--no-progress",
+    ]  # fmt: skip
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    import torch
+
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def tensor_diff(a: Any, b: Any, where: str, diffs: list[tuple[str, float]]) -> None:
+    """Walk two nested state structures; record (where, max |a-b|) for every unequal leaf."""
+    import torch
+
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        if not (isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor)) or a.shape != b.shape:
+            diffs.append((where, math.inf))
+        elif not torch.equal(a, b):
+            d = (a.double() - b.double()).abs().max().item() if a.is_floating_point() else math.inf
+            diffs.append((where, d))
+    elif isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            diffs.append((f"{where} (keys)", math.inf))
+        for k in a.keys() & b.keys():
+            tensor_diff(a[k], b[k], f"{where}.{k}", diffs)
+    elif isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        if len(a) != len(b):
+            diffs.append((f"{where} (len)", math.inf))
+        for i, (x, y) in enumerate(zip(a, b)):
+            tensor_diff(x, y, f"{where}[{i}]", diffs)
+    elif isinstance(a, float) and isinstance(b, float):
+        if a != b:
+            diffs.append((where, abs(a - b)))
+    elif a != b:
+        diffs.append((where, math.inf))
+
+
+def metrics_of(run_dir: Path) -> dict[int, dict[str, float]]:
+    rows: dict[int, dict[str, float]] = {}
+    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        update = row.pop("update")
+        if update in rows:
+            raise Failure(f"{run_dir}/metrics.jsonl: update {update} logged twice")
+        rows[update] = {k: v for k, v in row.items() if k not in TIMING_METRICS}
+    return rows
+
+
+def compare_runs(ref: Path, other: Path, updates: int) -> dict[str, Any]:
+    """Compare two finished run directories; returns a summary (no exception on differences)."""
+    ca, cb = load_checkpoint(ref / "checkpoint.pt"), load_checkpoint(other / "checkpoint.pt")
+    summary_b = json.loads((other / "train_summary.json").read_text())
+    param_diffs: list[tuple[str, float]] = []
+    tensor_diff(ca["model"], cb["model"], "model", param_diffs)
+    optim_diffs: list[tuple[str, float]] = []
+    tensor_diff(ca["optimizer"], cb["optimizer"], "optimizer", optim_diffs)
+    ma, mb = metrics_of(ref), metrics_of(other)
+    metric_diffs: list[tuple[str, float]] = []
+    for u in sorted(ma.keys() | mb.keys()):
+        if u not in ma or u not in mb:
+            metric_diffs.append((f"update {u} (missing)", math.inf))
+            continue
+        tensor_diff(ma[u], mb[u], f"update {u}", metric_diffs)
+    return {
+        "final_update": int(cb["state"]["update"]),
+        "summary_updates": int(summary_b["updates"]),
+        "episodes": int(cb["state"]["episodes"]),
+        "epsilon_equal": ca["state"]["epsilon"] == cb["state"]["epsilon"],
+        "metric_updates": sorted(mb),
+        "param_tensors_differing": len(param_diffs),
+        "param_max_abs_diff": max((d for _, d in param_diffs), default=0.0),
+        "optimizer_leaves_differing": len(optim_diffs),
+        "metric_values_differing": len(metric_diffs),
+        "metric_max_abs_diff": max((d for _, d in metric_diffs), default=0.0),
+        "first_differences": [w for w, _ in (param_diffs + optim_diffs + metric_diffs)[:5]],
+        "expected_updates": updates,
+    }
+
+
+def experiment_train(args: argparse.Namespace, rng: random.Random, work: Path) -> dict[str, Any]:
+    runs = work / "runs"
+    logfile = work / "train.log"
+    base = train_command(args)
+    u = args.updates
+    log(f"train: reference run A ({u} updates), command: {' '.join(base)} ...")
+    t_ref, t_ckpt = run_to_end(base + train_flags(runs, "ref_a", u), logfile, args.timeout, runs / "ref_a/checkpoint.pt")
+    log(f"train: reference A took {t_ref:.1f}s (first checkpoint after {t_ckpt:.1f}s); reference B ...")
+    t_b, _ = run_to_end(base + train_flags(runs, "ref_b", u), logfile, args.timeout)
+    ab = compare_runs(runs / "ref_a", runs / "ref_b", u)
+    deterministic = ab["param_tensors_differing"] == 0 and ab["optimizer_leaves_differing"] == 0 and (
+        ab["metric_values_differing"] == 0
+    )
+    log(f"train: reference B took {t_b:.1f}s; A vs B bit-identical: {deterministic} ({ab})")
+
+    name = "killed"
+    ckpt = runs / name / "checkpoint.pt"
+    kills: list[dict[str, Any]] = []
+    for trial in range(args.kills):
+        resume = ckpt.is_file()
+        before = int(load_checkpoint(ckpt)["state"]["update"]) if resume else None
+        # Start-up (imports, renderer) takes t_ckpt; the first kill lands inside it, before
+        # any checkpoint, the others among the updates still to run and their checkpoint
+        # writes (an update plus its checkpoint takes per_update seconds).
+        per_update = (t_ref - t_ckpt) / u
+        left = u - (before or 0)
+        if trial == 0:
+            delay = rng.uniform(0.1, 0.9) * t_ckpt
+        else:
+            delay = rng.uniform(0.8 * t_ckpt, t_ckpt + 0.9 * left * per_update)
+        cmd = base + train_flags(runs, name, u) + (["--resume"] if resume else [])
+        killed, rc = run_and_kill(cmd, logfile, delay)
+        after = int(load_checkpoint(ckpt)["state"]["update"]) if ckpt.is_file() else None
+        kills.append({"trial": trial, "delay_s": round(delay, 2), "resume": resume, "killed": killed,
+                      "rc": rc, "checkpoint_update_before": before, "checkpoint_update_after": after})  # fmt: skip
+        log(f"train: kill {trial}: {kills[-1]}")
+        if not killed:
+            if rc != 0:
+                raise Failure(f"train: interrupted run exited {rc} on its own (log: {logfile})")
+            break
+        if before is not None and (after is None or after < before):
+            raise Failure(f"train: checkpoint went backwards or vanished: {before} -> {after}")
+    final_cmd = base + train_flags(runs, name, u) + (["--resume"] if ckpt.is_file() else [])
+    run_to_end(final_cmd, logfile, args.timeout)
+    res = compare_runs(runs / "ref_a", runs / name, u)
+    log(f"train: resumed vs A: {res}")
+
+    problems = []
+    if res["final_update"] != u or res["summary_updates"] != u:
+        problems.append(f"final update {res['final_update']} / summary {res['summary_updates']}, expected {u}")
+    if res["metric_updates"] != list(range(1, u + 1)):
+        problems.append(f"metrics.jsonl holds updates {res['metric_updates']}, expected 1..{u}")
+    if not res["epsilon_equal"]:
+        problems.append("final epsilon differs")
+    if deterministic:
+        for key in ("param_tensors_differing", "optimizer_leaves_differing", "metric_values_differing"):
+            if res[key]:
+                problems.append(f"{key} = {res[key]} although two uninterrupted runs are bit-identical "
+                                f"(first: {res['first_differences']})")  # fmt: skip
+    else:
+        # Not bit-deterministic: the resumed run may differ from A by no more than B does.
+        tol = max(ab["param_max_abs_diff"], 1e-6) * 10
+        if res["param_max_abs_diff"] > tol:
+            problems.append(f"params differ by {res['param_max_abs_diff']:.3g}, more than 10x the A/B spread")
+    killed_count = sum(k["killed"] for k in kills)
+    return {
+        "name": "train",
+        "passed": not problems,
+        "problems": problems,
+        "updates": u,
+        "reference_seconds": round(t_ref, 1),
+        "uninterrupted_runs_bit_identical": deterministic,
+        "kills": killed_count,
+        "resumes_from_checkpoint": sum(k["resume"] for k in kills) + (1 if "--resume" in final_cmd else 0),
+        "trials": kills,
+        "resumed_vs_reference": res,
+    }
+
+
+# --- dataset dump --------------------------------------------------------------------------
+
+
+def has_dump(binary: Path) -> bool:
+    if not binary.is_file():
+        return False
+    out = subprocess.run([str(binary), "--help"], capture_output=True, text=True, check=False).stdout
+    return any(line.split()[:1] == ["dump"] for line in out.splitlines())
+
+
+def dump_command(binary: Path, out: Path) -> list[str]:
+    return [str(binary), "dump", "--setup", "plain", "--scenes", "20", "--shard-size", "5", "--seed", "1",
+            "--out", str(out)]  # fmt: skip
+
+
+def check_dump_dir(d: Path) -> dict[str, Any]:
+    manifest = json.loads((d / "manifest.json").read_text())
+    for entry in manifest["shards"]:
+        f = d / entry["file"]
+        if not f.is_file():
+            raise Failure(f"dump {d}: shard {entry['file']} is in the manifest but missing")
+        if f.stat().st_size != entry["size_bytes"] or sha256(f) != entry["sha256"]:
+            raise Failure(f"dump {d}: shard {entry['file']} does not match its manifest entry")
+    leftovers = sorted(p.name for p in d.iterdir() if p.suffix in (".partial", ".tmp"))
+    if leftovers:
+        raise Failure(f"dump {d}: temporary files left behind: {leftovers}")
+    listed = {e["file"] for e in manifest["shards"]}
+    extra = sorted(p.name for p in d.glob("*.mcap") if p.name not in listed)
+    if extra:
+        raise Failure(f"dump {d}: shard files not in the manifest: {extra}")
+    return manifest
+
+
+def experiment_dump(args: argparse.Namespace, rng: random.Random, work: Path) -> dict[str, Any]:
+    binary = Path(args.binary)
+    if not has_dump(binary):
+        msg = f"{binary} has no `dump` subcommand (build it: cargo build --release --bin circumspect)"
+        if args.require_dump:
+            raise Failure(msg)
+        log(f"dump: SKIPPED: {msg}")
+        return {"name": "dump", "passed": True, "skipped": msg}
+    logfile = work / "dump.log"
+    ref, out = work / "dump_ref", work / "dump_killed"
+    log("dump: reference dump ...")
+    t_ref, _ = run_to_end(dump_command(binary, ref), logfile, args.timeout)
+    ref_manifest = check_dump_dir(ref)
+    log(f"dump: reference took {t_ref:.1f}s, {len(ref_manifest['shards'])} shards")
+    trials: list[dict[str, Any]] = []
+    for trial in range(args.kills):
+        delay = rng.uniform(0.02, 1.0) * t_ref
+        killed, rc = run_and_kill(dump_command(binary, out), logfile, delay)
+        done = len(json.loads((out / "manifest.json").read_text())["shards"]) if (out / "manifest.json").is_file() else 0
+        trials.append({"trial": trial, "delay_s": round(delay, 2), "killed": killed, "rc": rc,
+                       "shards_in_manifest_after": done})  # fmt: skip
+        log(f"dump: kill {trial}: {trials[-1]}")
+        if not killed:
+            if rc != 0:
+                raise Failure(f"dump: interrupted dump exited {rc} on its own (log: {logfile})")
+            break
+    # The final re-run is not killed: it must complete the dump.
+    run_to_end(dump_command(binary, out), logfile, args.timeout)
+    manifest = check_dump_dir(out)
+    problems = []
+    if manifest != ref_manifest:
+        diff = [k for k in ref_manifest if ref_manifest.get(k) != manifest.get(k)]
+        problems.append(f"manifest differs from the uninterrupted dump's in {diff}")
+    # Idempotence: one more run over a complete dump must change nothing.
+    before = {p.name: sha256(p) for p in out.iterdir()}
+    run_to_end(dump_command(binary, out), logfile, args.timeout)
+    after = {p.name: sha256(p) for p in out.iterdir()}
+    if before != after:
+        problems.append("re-running over a complete dump changed its files")
+    return {
+        "name": "dump",
+        "passed": not problems,
+        "problems": problems,
+        "reference_seconds": round(t_ref, 1),
+        "kills": sum(t["killed"] for t in trials),
+        "trials": trials,
+        "shards": [(e["file"], e["sha256"][:16]) for e in manifest["shards"]],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--seed", type=int, default=8, help="seed of the kill points (default 8)")
+    ap.add_argument("--kills", type=int, default=4, help="SIGKILLs per experiment (default 4)")
+    ap.add_argument("--updates", type=int, default=150, help="training updates of the tiny run (default 150)")
+    ap.add_argument("--only", choices=["train", "dump"], help="run one experiment only")
+    ap.add_argument("--binary", default=str(REPO / "target/release/circumspect"), help="circumspect CLI binary")
+    ap.add_argument("--require-dump", action="store_true", help="fail (not skip) when the CLI has no dump")
+    ap.add_argument("--work", type=Path, help="work directory (default: a fresh temporary one, removed on success)")
+    ap.add_argument("--timeout", type=float, default=900, help="seconds allowed to one uninterrupted run")
+    ap.add_argument("--report", type=Path, help="write the results as JSON here")
+    args = ap.parse_args()
+
+    # Mesa's EGL probe wants a runtime dir (as the Makefile sets up).
+    if not os.environ.get("XDG_RUNTIME_DIR"):
+        xdg = Path(f"/tmp/xdg-runtime-{os.getuid()}")
+        xdg.mkdir(mode=0o700, exist_ok=True)
+        os.environ["XDG_RUNTIME_DIR"] = str(xdg)
+    work = args.work or Path(tempfile.mkdtemp(prefix="kill_resume."))
+    work.mkdir(parents=True, exist_ok=True)
+    rng = random.Random(args.seed)
+    log(f"seed {args.seed}, {args.kills} kills per experiment, work dir {work}")
+    results: list[dict[str, Any]] = []
+    ok = True
+    for name, fn in (("train", experiment_train), ("dump", experiment_dump)):
+        if args.only and args.only != name:
+            continue
+        try:
+            res = fn(args, rng, work)
+        except (Failure, subprocess.TimeoutExpired, OSError, KeyError, ValueError) as exc:
+            res = {"name": name, "passed": False, "problems": [f"{type(exc).__name__}: {exc}"]}
+        results.append(res)
+        ok &= bool(res["passed"])
+        status = "SKIPPED" if res.get("skipped") else ("PASS" if res["passed"] else "FAIL")
+        log(f"{name}: {status} {res.get('problems') or ''}")
+    if args.report:
+        args.report.write_text(json.dumps(results, indent=2, default=str))
+    print(json.dumps(results, indent=2, default=str))
+    if ok and not args.work:
+        shutil.rmtree(work, ignore_errors=True)
+    elif not ok:
+        log(f"kept {work} for inspection")
+    log("PASS" if ok else "FAIL")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
