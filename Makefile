@@ -102,3 +102,16 @@ bench-python: .stamps/wheel
 
 clean:
 	rm -rf .stamps target/wheels $(RESULTS)
+
+# --- reliability (docs/reliability.md) --------------------------------------------------
+FUZZ_SECONDS ?= 60
+.PHONY: fuzz kill-test
+
+# Every cargo-fuzz target for FUZZ_SECONDS seconds each: make fuzz FUZZ_SECONDS=600
+fuzz:
+	FUZZ_SECONDS=$(FUZZ_SECONDS) CARGO=$(CARGO) scripts/fuzz.sh
+
+# SIGKILL a training run and a dataset dump at seeded random points, resume, compare.
+kill-test: sysdeps .stamps/train
+	$(CARGO) build --release --bin circumspect
+	$(PY) scripts/kill_resume.py

@@ -85,24 +85,35 @@ def run_to_end(cmd: list[str], logfile: Path, timeout: float, watch: Path | None
     return dt, dt if first is None else first
 
 
-def run_and_kill(cmd: list[str], logfile: Path, delay: float) -> tuple[bool, int]:
-    """Start ``cmd``, SIGKILL its process group after ``delay`` seconds unless it exits first.
+def run_and_kill(cmd: list[str], logfile: Path, delay: float, armed_by: Path | None = None) -> tuple[bool, int]:
+    """Start ``cmd``, SIGKILL its process group ``delay`` seconds later unless it exits first.
 
+    With ``armed_by``, the delay counts from the moment that file is (re)written by this
+    process (its mtime passes the start time) instead of from the start.
     Returns (killed, returncode); killed is False when the process finished on its own.
     """
     with logfile.open("ab") as out:
-        out.write(f"\n$ {' '.join(cmd)}   # SIGKILL after {delay:.2f}s\n".encode())
+        note = f" after {armed_by.name} is written" if armed_by else ""
+        out.write(f"\n$ {' '.join(cmd)}   # SIGKILL {delay:.2f}s{note}\n".encode())
         out.flush()
+        start_wall = time.time()
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True)
-        try:
-            rc = proc.wait(timeout=delay)
-            return False, rc
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            rc = proc.wait()
-            out.write(f"# killed (rc {rc})\n".encode())
-            # rc 0: it exited on its own between the timeout and the signal.
-            return rc != 0, rc
+        deadline = None if armed_by else time.monotonic() + delay
+        while proc.poll() is None:
+            if deadline is None:
+                try:
+                    if armed_by is not None and armed_by.stat().st_mtime >= start_wall:
+                        deadline = time.monotonic() + delay
+                except FileNotFoundError:
+                    pass
+            elif time.monotonic() >= deadline:
+                os.killpg(proc.pid, signal.SIGKILL)
+                rc = proc.wait()
+                out.write(f"# killed (rc {rc})\n".encode())
+                # rc 0: it exited on its own between the last poll and the signal.
+                return rc != 0, rc
+            time.sleep(0.01)
+        return False, proc.returncode
 
 
 def sha256(path: Path) -> str:
@@ -217,7 +228,7 @@ def compare_runs(ref: Path, other: Path, updates: int) -> dict[str, Any]:
         "summary_updates": int(summary_b["updates"]),
         "episodes": int(cb["state"]["episodes"]),
         "epsilon_equal": ca["state"]["epsilon"] == cb["state"]["epsilon"],
-        "metric_updates": sorted(mb),
+        "metric_updates": f"{min(mb, default=0)}..{max(mb, default=0)} ({len(mb)} rows)",
         "param_tensors_differing": len(param_diffs),
         "param_max_abs_diff": max((d for _, d in param_diffs), default=0.0),
         "optimizer_leaves_differing": len(optim_diffs),
@@ -249,19 +260,22 @@ def experiment_train(args: argparse.Namespace, rng: random.Random, work: Path) -
     for trial in range(args.kills):
         resume = ckpt.is_file()
         before = int(load_checkpoint(ckpt)["state"]["update"]) if resume else None
-        # Start-up (imports, renderer) takes t_ckpt; the first kill lands inside it, before
-        # any checkpoint, the others among the updates still to run and their checkpoint
-        # writes (an update plus its checkpoint takes per_update seconds).
+        # Start-up (imports, renderer) takes about t_ckpt; the first kill lands inside it,
+        # before any checkpoint exists. The others land among the updates still to run and
+        # their checkpoint writes: a random delay after this process wrote its first
+        # checkpoint, within the time the remaining updates take (per_update each).
         per_update = (t_ref - t_ckpt) / u
-        left = u - (before or 0)
+        left = u - (before or 0) - 1
+        cmd = base + train_flags(runs, name, u) + (["--resume"] if resume else [])
         if trial == 0:
             delay = rng.uniform(0.1, 0.9) * t_ckpt
+            killed, rc = run_and_kill(cmd, logfile, delay)
         else:
-            delay = rng.uniform(0.8 * t_ckpt, t_ckpt + 0.9 * left * per_update)
-        cmd = base + train_flags(runs, name, u) + (["--resume"] if resume else [])
-        killed, rc = run_and_kill(cmd, logfile, delay)
+            delay = rng.uniform(0.0, 0.8 * left * per_update)
+            killed, rc = run_and_kill(cmd, logfile, delay, armed_by=ckpt)
         after = int(load_checkpoint(ckpt)["state"]["update"]) if ckpt.is_file() else None
-        kills.append({"trial": trial, "delay_s": round(delay, 2), "resume": resume, "killed": killed,
+        kills.append({"trial": trial, "delay_s": round(delay, 2), "from": "start" if trial == 0 else "first checkpoint",
+                      "resume": resume, "killed": killed,
                       "rc": rc, "checkpoint_update_before": before, "checkpoint_update_after": after})  # fmt: skip
         log(f"train: kill {trial}: {kills[-1]}")
         if not killed:
@@ -278,7 +292,7 @@ def experiment_train(args: argparse.Namespace, rng: random.Random, work: Path) -
     problems = []
     if res["final_update"] != u or res["summary_updates"] != u:
         problems.append(f"final update {res['final_update']} / summary {res['summary_updates']}, expected {u}")
-    if res["metric_updates"] != list(range(1, u + 1)):
+    if metrics_of(runs / name).keys() != set(range(1, u + 1)):
         problems.append(f"metrics.jsonl holds updates {res['metric_updates']}, expected 1..{u}")
     if not res["epsilon_equal"]:
         problems.append("final epsilon differs")
@@ -355,8 +369,11 @@ def experiment_dump(args: argparse.Namespace, rng: random.Random, work: Path) ->
     ref_manifest = check_dump_dir(ref)
     log(f"dump: reference took {t_ref:.1f}s, {len(ref_manifest['shards'])} shards")
     trials: list[dict[str, Any]] = []
+    n_shards = len(ref_manifest["shards"])
+    done = 0
     for trial in range(args.kills):
-        delay = rng.uniform(0.02, 1.0) * t_ref
+        # Within the time the shards still missing take (finished shards are skipped).
+        delay = rng.uniform(0.05, 0.95) * t_ref * max(1 - done / n_shards, 0.25)
         killed, rc = run_and_kill(dump_command(binary, out), logfile, delay)
         done = len(json.loads((out / "manifest.json").read_text())["shards"]) if (out / "manifest.json").is_file() else 0
         trials.append({"trial": trial, "delay_s": round(delay, 2), "killed": killed, "rc": rc,
