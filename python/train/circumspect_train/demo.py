@@ -35,7 +35,7 @@ class DemoArgs:
     """Training seed (the run names carry it)."""
     updates: int = 360
     """Training updates per setup."""
-    max_minutes: float = 4.5
+    max_minutes: float = 3.5
     """Wall-clock cap of each setup's training, minutes."""
     num_envs: int = 16
     """Episodes per training batch."""
@@ -47,7 +47,7 @@ class DemoArgs:
     """Most objects per scene."""
     eps_end: float = 0.1
     """ε reached after ``updates`` updates: the demo's ε decay is eps_end**(1/updates)."""
-    eval_episodes: int = 48
+    eval_episodes: int = 32
     """Held-out episodes per policy."""
     eval_seed: int = 0
     """Seed of the held-out scene sequence."""
