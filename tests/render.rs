@@ -309,34 +309,20 @@ fn batched_render_equals_one_view_per_call() {
         })
         .collect();
     let batched = render(&rig.intrinsics, &requests);
-    let n = batched.pixels_per_view();
-    let (mut mask_diff, mut depth_diff, mut rgb_diff) = (0usize, 0usize, 0usize);
+    // Every view is rasterised in its own pass in the same coordinates, so a view's bytes
+    // do not depend on what else is in the batch: exact equality, bit for bit.
     for (v, request) in requests.iter().enumerate() {
         let single = render(&rig.intrinsics, std::slice::from_ref(request));
         let (a, b) = (batched.view(v).unwrap(), single.view(0).unwrap());
-        for i in 0..n {
-            mask_diff += usize::from(a.mask[i] != b.mask[i]);
-            depth_diff += usize::from((a.depth_m[i] - b.depth_m[i]).abs() > 1e-4);
-            rgb_diff +=
-                usize::from((0..3).any(|c| a.rgb[3 * i + c].abs_diff(b.rgb[3 * i + c]) > 1));
-        }
+        assert_eq!(a.mask, b.mask, "view {v}: mask differs from a lone render");
+        assert_eq!(a.rgb, b.rgb, "view {v}: colour differs from a lone render");
+        let bits = |d: &[f32]| d.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(a.depth_m),
+            bits(b.depth_m),
+            "view {v}: depth differs from a lone render"
+        );
     }
-    let total = 40 * n;
-    eprintln!("batched vs single over {total} pixels: mask {mask_diff}, depth {depth_diff}, rgb {rgb_diff} differ");
-    // Tiles of an atlas differ from a lone view only by the floating-point rounding of the
-    // tile offset in the projection: at most a pixel centre exactly on an edge may flip.
-    assert!(
-        mask_diff * 10_000 <= total,
-        "mask differs in {mask_diff} of {total} pixels"
-    );
-    assert!(
-        depth_diff * 10_000 <= total,
-        "depth differs in {depth_diff} of {total} pixels"
-    );
-    assert!(
-        rgb_diff * 10_000 <= total,
-        "colour differs in {rgb_diff} of {total} pixels"
-    );
 }
 
 #[test]

@@ -1,8 +1,8 @@
 //! `linear_sum_assignment`, `rewards`, `mc_returns`, `success_rate(_batch)`.
 
 use circumspect_episode::{
-    linear_sum_assignment_batch_with, CostScalar, mc_returns as rust_mc_returns, rewards as rust_rewards,
-    success_rate_batch as rust_success_rate_batch, ObjectGuess, Objective, Parallelism,
+    linear_sum_assignment_batch_with, mc_returns as rust_mc_returns, rewards as rust_rewards,
+    success_rate_batch as rust_success_rate_batch, CostScalar, ObjectGuess, Objective, Parallelism,
 };
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
@@ -122,17 +122,18 @@ pub fn mc_returns<'py>(
 fn guesses(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<ObjectGuess>> {
     let array = as_array::<f64>(obj, name, "fiu", "float64")?;
     let shape = shape_of(&array);
-    let n =
-        match shape.as_slice() {
-            [n, 5] => *n,
-            [0] => 0,
-            other => return Err(error(
+    let n = match shape.as_slice() {
+        [n, 5] => *n,
+        [0] => 0,
+        other => {
+            return Err(error(
                 Kind::Input,
                 format!(
                     "`{name}` must be [N, 5] rows of (shape, colour, x, y, z), got shape {other:?}"
                 ),
-            )),
-        };
+            ))
+        }
+    };
     let data = slice_of(&array, name)?;
     (0..n)
         .map(|i| {

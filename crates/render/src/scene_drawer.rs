@@ -30,11 +30,6 @@ pub const LIGHT_TOWARDS_WORLD: [f32; 3] = [0.4, 0.25, 1.0];
 const KINDS: usize = 8;
 const KIND_OCCLUDER: usize = 6;
 const KIND_GROUND: usize = 7;
-/// Pixels per render pass: a batch is drawn in passes over a small atlas of at most this
-/// many pixels (4 views at 128×128), each copied out before the next, all in one
-/// submission. Small passes keep the software rasteriser's attachments in cache; one big
-/// atlas of 256 views measured ~40 % slower on lavapipe.
-const CHUNK_PIXELS: u64 = 1 << 16;
 /// Bytes per atlas texel: depth bits + packed colour and mask.
 const TEXEL_BYTES: u32 = 8;
 
@@ -70,23 +65,18 @@ struct Layout {
 }
 
 impl Layout {
-    fn new(n_views: usize, width: u32, height: u32, max_dim: u32) -> Layout {
-        let n = n_views as u32;
-        let max_cols = (max_dim / width).max(1);
-        let max_rows = (max_dim / height).max(1);
-        let budget = (CHUNK_PIXELS / (u64::from(width) * u64::from(height))).max(1) as u32;
-        let per_chunk = n.min(budget);
-        let cols = (f64::from(per_chunk).sqrt().ceil() as u32).clamp(1, max_cols);
-        let rows = per_chunk.div_ceil(cols).clamp(1, max_rows);
-        let chunks = n.div_ceil(cols * rows);
+    /// One view per chunk (render pass): every view is rasterised in the same pixel
+    /// coordinates whatever else the batch holds, so its bytes do not depend on its
+    /// batch-mates (a dataset dump and a live env render the same view identically).
+    fn new(n_views: usize, width: u32, height: u32) -> Layout {
         let bytes_per_row =
-            (cols * width * TEXEL_BYTES).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
+            (width * TEXEL_BYTES).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
         Layout {
             width,
             height,
-            cols,
-            rows,
-            chunks,
+            cols: 1,
+            rows: 1,
+            chunks: n_views as u32,
             bytes_per_row,
         }
     }
@@ -725,7 +715,7 @@ impl SceneDrawer {
             return Err(RenderError::EmptyRequest);
         }
         validate_intrinsics(k, self.max_texture_dim)?;
-        let layout = Layout::new(requests.len(), k.width, k.height, self.max_texture_dim);
+        let layout = Layout::new(requests.len(), k.width, k.height);
         let staging_bytes = layout.chunk_bytes() * u64::from(layout.chunks);
         if staging_bytes > self.max_buffer_size {
             return Err(RenderError::BatchTooLarge {
