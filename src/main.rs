@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod config_args;
+mod dump_cmd;
 mod render_cmd;
 mod scene_cmd;
 
@@ -25,6 +26,8 @@ enum Command {
     Render(render_cmd::RenderArgs),
     /// Print the graphics adapter, backend, driver, and the circumspect and wgpu versions.
     Info(render_cmd::InfoArgs),
+    /// Dump scenes with every view to MCAP shards plus a manifest (resumable, deterministic).
+    Dump(dump_cmd::DumpArgs),
 }
 
 /// Print a line to stdout; a closed pipe (`| head`) is not an error.
@@ -43,6 +46,7 @@ fn main() -> ExitCode {
         Command::Scene(args) => scene_cmd::run(args),
         Command::Render(args) => render_cmd::run(args),
         Command::Info(args) => render_cmd::run_info(args),
+        Command::Dump(args) => dump_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

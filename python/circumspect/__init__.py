@@ -15,6 +15,7 @@ from ._core import (
     NUM_SHAPES,
     SHAPES,
     BatchEnv,
+    Dataset,
     Renderer,
     Scene,
     SceneConfig,
@@ -68,6 +69,7 @@ register_envs()
 
 __all__ = [
     "COLOURS",
+    "Dataset",
     "ENV_ID",
     "LABEL_KEYS",
     "NUM_COLOURS",

@@ -97,4 +97,26 @@ pub enum EpisodeError {
     /// Rendering failed.
     #[error(transparent)]
     Render(#[from] circumspect_render::RenderError),
+
+    /// A dataset file is missing, truncated, foreign or malformed, or cannot be written.
+    #[error("dataset file {}: {reason}", path.display())]
+    Dataset {
+        /// The file (shard or manifest) at fault.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+
+    /// A dataset was dumped with another config or seed than the one asked for.
+    #[error("dataset {}: {what} differs: asked for {expected}, the dump holds {found}", path.display())]
+    DatasetMismatch {
+        /// The manifest.
+        path: std::path::PathBuf,
+        /// `config` or `seed`.
+        what: &'static str,
+        /// The value asked for.
+        expected: String,
+        /// The value in the manifest.
+        found: String,
+    },
 }

@@ -6,6 +6,7 @@ pub use assignment::{
     Parallelism,
 };
 pub use batch_env::{BatchEnv, EnvConfig, Move, Split, StepOutput, TEST_FIRST_INDEX};
+pub use dataset::{DatasetReader, DatasetSource};
 pub use error::EpisodeError;
 pub use frame_source::{FrameSource, LiveSource};
 pub use queries::Queries;
@@ -17,6 +18,7 @@ pub use success::{
 };
 
 mod assignment;
+pub mod dataset;
 mod batch_env;
 mod error;
 mod frame_source;

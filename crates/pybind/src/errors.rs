@@ -108,6 +108,7 @@ fn episode_kind(e: &EpisodeError) -> Kind {
         EpisodeError::EpisodeOver { .. } | EpisodeError::NotReset => Kind::EpisodeState,
         EpisodeError::Scene(inner) => scene_kind(inner),
         EpisodeError::Render(inner) => render_kind(inner),
+        EpisodeError::Dataset { .. } | EpisodeError::DatasetMismatch { .. } => Kind::Dataset,
     }
 }
 

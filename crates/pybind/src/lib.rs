@@ -28,6 +28,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<py_scene::PyScene>()?;
     m.add_class::<py_render::PyRenderer>()?;
     m.add_class::<py_batch_env::PyBatchEnv>()?;
+    m.add_class::<dataset::PyDataset>()?;
     m.add_function(wrap_pyfunction!(py_scene::generate_scene, m)?)?;
     m.add_function(wrap_pyfunction!(py_scene::generate_scenes_batch, m)?)?;
     m.add_function(wrap_pyfunction!(math::linear_sum_assignment, m)?)?;

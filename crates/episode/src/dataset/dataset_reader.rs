@@ -1,0 +1,365 @@
+//! `DatasetReader`: scenes and frames of a dump directory, read through the MCAP indexes so
+//! that only the chunks holding the asked-for (scene, view) pairs are read and decompressed.
+
+use std::collections::VecDeque;
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use circumspect_render::Frames;
+use circumspect_scene::{Scene, SceneConfig};
+use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
+use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+use prost::Message as _;
+
+use super::foxglove::RawImage;
+use super::manifest::{dataset_error, Manifest};
+use super::shard_writer::{
+    log_time_ns, DepthEncoding, METADATA_NAME, TOPIC_COLOR, TOPIC_DEPTH, TOPIC_GROUND_TRUTH,
+    TOPIC_MASK,
+};
+use crate::error::EpisodeError;
+
+/// Shard indexes (MCAP summaries) kept open at once.
+const CACHED_SHARDS: usize = 4;
+
+struct OpenShard {
+    shard: usize,
+    path: PathBuf,
+    file: File,
+    summary: Arc<mcap::Summary>,
+}
+
+/// Reads a dump directory: its manifest, each scene's ground truth, and stored frames.
+pub struct DatasetReader {
+    dir: PathBuf,
+    manifest: Manifest,
+    config: SceneConfig,
+    depth: DepthEncoding,
+    open: VecDeque<OpenShard>,
+    chunk: Vec<u8>,
+}
+
+impl DatasetReader {
+    /// Open `dir` (reads `manifest.json`; shards are opened when first needed).
+    ///
+    /// # Errors
+    /// `Dataset` naming the manifest when it is missing, not a manifest, or holds an
+    /// invalid config.
+    pub fn open(dir: impl AsRef<Path>) -> Result<Self, EpisodeError> {
+        let dir = dir.as_ref().to_path_buf();
+        let manifest = Manifest::read(&dir)?;
+        let manifest_path = dir.join(super::MANIFEST_FILE);
+        let config = SceneConfig::from_json_value(manifest.config.clone())
+            .map_err(|e| dataset_error(&manifest_path, format!("invalid config: {e}")))?;
+        let depth = DepthEncoding::from_name(&manifest.depth)
+            .map_err(|e| dataset_error(&manifest_path, e.to_string()))?;
+        Ok(Self {
+            dir,
+            manifest,
+            config,
+            depth,
+            open: VecDeque::new(),
+            chunk: Vec::new(),
+        })
+    }
+
+    /// The dump directory.
+    #[must_use]
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The manifest.
+    #[must_use]
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// The scene config of the dump.
+    #[must_use]
+    pub fn config(&self) -> &SceneConfig {
+        &self.config
+    }
+
+    /// The generator seed of the dump.
+    #[must_use]
+    pub fn seed(&self) -> u64 {
+        self.manifest.seed
+    }
+
+    /// How depth is stored.
+    #[must_use]
+    pub fn depth_encoding(&self) -> DepthEncoding {
+        self.depth
+    }
+
+    /// Scene indices in the finished shards, ascending.
+    #[must_use]
+    pub fn scene_indices(&self) -> Vec<u64> {
+        self.manifest.scene_indices()
+    }
+
+    /// Number of scenes in the finished shards.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.manifest
+            .shards
+            .iter()
+            .map(|s| (s.end_index - s.first_index) as usize)
+            .sum()
+    }
+
+    /// Whether the dump holds no finished shard.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The `/ground_truth` JSON of scene `index` (the document of `circumspect scene`).
+    ///
+    /// # Errors
+    /// `Dataset` naming the file when the scene is not in the dump or the shard is
+    /// missing, truncated or foreign.
+    pub fn ground_truth_json(&mut self, index: u64) -> Result<String, EpisodeError> {
+        let t = log_time_ns(index, 0);
+        let messages = self.read_messages(index, &[TOPIC_GROUND_TRUTH], t, t + 1)?;
+        let (path, found) = messages;
+        let data = found
+            .into_iter()
+            .next()
+            .ok_or_else(|| dataset_error(&path, format!("no ground truth for scene {index}")))?
+            .1;
+        String::from_utf8(data).map_err(|e| dataset_error(&path, format!("ground truth of scene {index}: {e}")))
+    }
+
+    /// Scene `index`'s ground truth.
+    ///
+    /// # Errors
+    /// As [`DatasetReader::ground_truth_json`], and `Dataset` when the JSON is not a scene.
+    pub fn scene(&mut self, index: u64) -> Result<Scene, EpisodeError> {
+        let json = self.ground_truth_json(index)?;
+        let scene: Scene = serde_json::from_str(&json).map_err(|e| {
+            dataset_error(&self.shard_path(index), format!("ground truth of scene {index} is not a scene: {e}"))
+        })?;
+        if scene.index != index {
+            return Err(dataset_error(
+                &self.shard_path(index),
+                format!("ground truth at scene {index} is of scene {}", scene.index),
+            ));
+        }
+        Ok(scene)
+    }
+
+    /// The stored frames of `views` of scene `index`, in the order asked.
+    ///
+    /// # Errors
+    /// `Dataset` naming the file when a view is missing or malformed, or the shard is
+    /// missing, truncated or foreign.
+    pub fn frames(&mut self, index: u64, views: &[usize]) -> Result<Frames, EpisodeError> {
+        let mut frames = Frames::default();
+        for &view in views {
+            self.append_view(index, view, &mut frames)?;
+        }
+        Ok(frames)
+    }
+
+    /// Append the frames of (scene `index`, `view`) to `frames`.
+    ///
+    /// # Errors
+    /// As [`DatasetReader::frames`].
+    pub fn append_view(&mut self, index: u64, view: usize, frames: &mut Frames) -> Result<(), EpisodeError> {
+        let t = log_time_ns(index, view);
+        let (path, messages) = self.read_messages(index, &[TOPIC_COLOR, TOPIC_DEPTH, TOPIC_MASK], t, t + 1)?;
+        let bad = |reason: String| dataset_error(&path, format!("scene {index} view {view}: {reason}"));
+        let (mut rgb, mut depth, mut mask) = (None, None, None);
+        for (topic, data) in messages {
+            let image = RawImage::decode(data.as_slice()).map_err(|e| bad(format!("{topic}: {e}")))?;
+            match topic.as_str() {
+                TOPIC_COLOR => rgb = Some(image),
+                TOPIC_DEPTH => depth = Some(image),
+                TOPIC_MASK => mask = Some(image),
+                _ => {}
+            }
+        }
+        let (Some(rgb), Some(depth), Some(mask)) = (rgb, depth, mask) else {
+            return Err(bad("colour, depth or mask missing".into()));
+        };
+        let (w, h) = (rgb.width, rgb.height);
+        if frames.count == 0 {
+            frames.width = w;
+            frames.height = h;
+        } else if (frames.width, frames.height) != (w, h) {
+            return Err(bad(format!("size {w}x{h} differs from {}x{}", frames.width, frames.height)));
+        }
+        let n = w as usize * h as usize;
+        let check = |image: &RawImage, encoding: &str, bytes_per_pixel: usize| {
+            if image.encoding != encoding || image.width != w || image.height != h || image.data.len() != n * bytes_per_pixel {
+                Err(bad(format!(
+                    "expected {encoding} {w}x{h}, got {} {}x{} with {} bytes",
+                    image.encoding,
+                    image.width,
+                    image.height,
+                    image.data.len()
+                )))
+            } else {
+                Ok(())
+            }
+        };
+        check(&rgb, "rgb8", 3)?;
+        check(&mask, "mono8", 1)?;
+        match self.depth {
+            DepthEncoding::F32 => {
+                check(&depth, "32FC1", 4)?;
+                frames.depth_m.extend(
+                    depth
+                        .data
+                        .chunks_exact(4)
+                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+                );
+            }
+            DepthEncoding::U16Mm => {
+                check(&depth, "16UC1", 2)?;
+                frames.depth_m.extend(
+                    depth
+                        .data
+                        .chunks_exact(2)
+                        .map(|b| f32::from(u16::from_le_bytes([b[0], b[1]])) / 1000.0),
+                );
+            }
+        }
+        frames.rgb.extend_from_slice(&rgb.data);
+        frames.mask.extend_from_slice(&mask.data);
+        frames.count += 1;
+        Ok(())
+    }
+
+    fn shard_path(&self, index: u64) -> PathBuf {
+        match self.manifest.shard_of(index) {
+            Some((_, s)) => self.dir.join(&s.file),
+            None => self.dir.join(super::MANIFEST_FILE),
+        }
+    }
+
+    /// The shard holding scene `index`, opened (or found in the cache).
+    fn shard(&mut self, index: u64) -> Result<usize, EpisodeError> {
+        let Some((shard, entry)) = self.manifest.shard_of(index) else {
+            return Err(dataset_error(
+                &self.dir.join(super::MANIFEST_FILE),
+                format!("scene {index} is not in the dump ({} scenes in finished shards)", self.len()),
+            ));
+        };
+        if let Some(pos) = self.open.iter().position(|o| o.shard == shard) {
+            return Ok(pos);
+        }
+        let path = self.dir.join(&entry.file);
+        let mut file = File::open(&path).map_err(|e| dataset_error(&path, format!("cannot open shard: {e}")))?;
+        let size = file
+            .metadata()
+            .map_err(|e| dataset_error(&path, e.to_string()))?
+            .len();
+        if size != entry.size_bytes {
+            return Err(dataset_error(
+                &path,
+                format!("shard is {size} bytes, the manifest says {} (truncated or replaced)", entry.size_bytes),
+            ));
+        }
+        let summary = read_summary(&path, &mut file, size)?;
+        check_metadata(&path, &mut file, &summary)?;
+        if self.open.len() >= CACHED_SHARDS {
+            self.open.pop_front();
+        }
+        self.open.push_back(OpenShard {
+            shard,
+            path,
+            file,
+            summary: Arc::new(summary),
+        });
+        Ok(self.open.len() - 1)
+    }
+
+    /// Messages of `topics` with log times in `[start, end)` from scene `index`'s shard:
+    /// the shard path and `(topic, data)` pairs in log-time order.
+    fn read_messages(
+        &mut self,
+        index: u64,
+        topics: &[&str],
+        start: u64,
+        end: u64,
+    ) -> Result<(PathBuf, Vec<(String, Vec<u8>)>), EpisodeError> {
+        let slot = self.shard(index)?;
+        let mut chunk = std::mem::take(&mut self.chunk);
+        let shard = &mut self.open[slot];
+        let path = shard.path.clone();
+        let err = |e: mcap::McapError| dataset_error(&path, e.to_string());
+        let options = IndexedReaderOptions::new()
+            .include_topics(topics.iter().copied())
+            .starting_at(start)
+            .ending_before(end);
+        let mut reader = IndexedReader::new_with_options(&shard.summary, options).map_err(err)?;
+        let mut out = Vec::new();
+        while let Some(event) = reader.next_event() {
+            match event.map_err(err)? {
+                IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                    chunk.resize(length, 0);
+                    shard
+                        .file
+                        .seek(SeekFrom::Start(offset))
+                        .and_then(|_| shard.file.read_exact(&mut chunk))
+                        .map_err(|e| dataset_error(&path, format!("reading chunk at {offset}: {e}")))?;
+                    reader.insert_chunk_record_data(offset, &chunk).map_err(err)?;
+                }
+                IndexedReadEvent::Message { header, data } => {
+                    let topic = shard
+                        .summary
+                        .channels
+                        .get(&header.channel_id)
+                        .map(|c| c.topic.clone())
+                        .unwrap_or_default();
+                    out.push((topic, data.to_vec()));
+                }
+            }
+        }
+        self.chunk = chunk;
+        Ok((path, out))
+    }
+}
+
+fn read_summary(path: &Path, file: &mut File, size: u64) -> Result<mcap::Summary, EpisodeError> {
+    let not_ours = |reason: String| dataset_error(path, format!("not a complete MCAP shard: {reason}"));
+    let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|e| not_ours(e.to_string()))? {
+            SummaryReadEvent::ReadRequest(need) => {
+                let read = file.read(reader.insert(need)).map_err(|e| not_ours(e.to_string()))?;
+                reader.notify_read(read);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let pos = file.seek(to).map_err(|e| not_ours(e.to_string()))?;
+                reader.notify_seeked(pos);
+            }
+        }
+    }
+    reader.finish().ok_or_else(|| not_ours("it has no summary section (truncated?)".into()))
+}
+
+/// Check that the shard carries the `circumspect` metadata record.
+fn check_metadata(path: &Path, file: &mut File, summary: &mcap::Summary) -> Result<(), EpisodeError> {
+    let Some(index) = summary.metadata_indexes.iter().find(|m| m.name == METADATA_NAME) else {
+        return Err(dataset_error(
+            path,
+            format!("MCAP file without `{METADATA_NAME}` metadata: not a circumspect dump"),
+        ));
+    };
+    let mut record = vec![0u8; index.length as usize];
+    file.seek(SeekFrom::Start(index.offset))
+        .and_then(|_| file.read_exact(&mut record))
+        .map_err(|e| dataset_error(path, format!("reading metadata: {e}")))?;
+    // Record: opcode (1 byte), length (u64 LE), body.
+    let body = record.get(9..).unwrap_or_default();
+    match record.first().map(|&op| mcap::read::parse_record(op, body)) {
+        Some(Ok(mcap::records::Record::Metadata(m))) if m.name == METADATA_NAME && m.metadata.contains_key("config") => Ok(()),
+        _ => Err(dataset_error(path, "malformed `circumspect` metadata record")),
+    }
+}
