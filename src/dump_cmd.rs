@@ -95,7 +95,11 @@ impl Progress {
             let secs = self.start.elapsed().as_secs_f64();
             eprintln!(
                 "{file}: {} ({done}/{} scenes, {:.1} s, {:.2} scenes/s)",
-                if skipped { "up to date, skipped" } else { "written" },
+                if skipped {
+                    "up to date, skipped"
+                } else {
+                    "written"
+                },
                 self.total,
                 secs,
                 done as f64 / secs.max(1e-9)
@@ -144,7 +148,8 @@ pub fn run(args: &DumpArgs) -> Result<()> {
     }
     let backend: Backend = args.backend.parse().context("--backend")?;
     let dir = &args.out;
-    std::fs::create_dir_all(dir).with_context(|| format!("--out: cannot create {}", dir.display()))?;
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("--out: cannot create {}", dir.display()))?;
 
     let fresh = Manifest {
         format_version: FORMAT_VERSION,
@@ -180,7 +185,8 @@ pub fn run(args: &DumpArgs) -> Result<()> {
         let file = shard_file_name(k);
         let path = dir.join(&file);
         let existing = manifest.shards.iter().find(|s| s.file == file).cloned();
-        if let Some(entry) = existing.filter(|e| e.first_index == first && e.end_index == shard_end) {
+        if let Some(entry) = existing.filter(|e| e.first_index == first && e.end_index == shard_end)
+        {
             if path.exists() && sha256_file(&path)? == entry.sha256 {
                 done += shard_end - first;
                 progress.advance(shard_end - first);
@@ -193,7 +199,9 @@ pub fn run(args: &DumpArgs) -> Result<()> {
             None => renderer.insert(Renderer::new(backend)?),
         };
         let partial = dir.join(format!("{file}.partial"));
-        write_shard(&partial, &config, args.seed, depth, &rig, renderer, first, shard_end, &progress)?;
+        write_shard(
+            &partial, &config, args.seed, depth, &rig, renderer, first, shard_end, &progress,
+        )?;
         std::fs::rename(&partial, &path)
             .with_context(|| format!("renaming {} to {}", partial.display(), path.display()))?;
         sync_dir(dir);
@@ -280,7 +288,10 @@ fn write_shard(
                     .collect();
                 let frames = renderer.render(&rig.intrinsics, &requests)?;
                 let per_scene = split_frames(&frames, scenes.len());
-                if tx.send(scenes.into_iter().zip(per_scene).collect()).is_err() {
+                if tx
+                    .send(scenes.into_iter().zip(per_scene).collect())
+                    .is_err()
+                {
                     break; // the writer failed; its error is reported below
                 }
             }

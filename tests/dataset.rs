@@ -10,7 +10,17 @@ use circumspect_scene::{generate_scene, SceneConfig, Setup};
 
 fn dump(dir: &Path, extra: &[&str]) {
     let status = Command::new(env!("CARGO_BIN_EXE_circumspect"))
-        .args(["dump", "--setup", "occluder", "--scenes", "3", "--shard-size", "2", "--seed", "5"])
+        .args([
+            "dump",
+            "--setup",
+            "occluder",
+            "--scenes",
+            "3",
+            "--shard-size",
+            "2",
+            "--seed",
+            "5",
+        ])
         .args(["--resolution", "32", "--n-views", "8", "--out"])
         .arg(dir)
         .args(extra)
@@ -44,8 +54,14 @@ fn dataset_episodes_equal_live_episodes() {
         seed: 5,
         ..EnvConfig::default()
     };
-    let mut live = BatchEnv::new(config(), env_config.clone(), LiveSource::new(Backend::Auto).unwrap()).unwrap();
-    let mut stored = BatchEnv::new(config(), env_config, DatasetSource::open(&dir).unwrap()).unwrap();
+    let mut live = BatchEnv::new(
+        config(),
+        env_config.clone(),
+        LiveSource::new(Backend::Auto).unwrap(),
+    )
+    .unwrap();
+    let mut stored =
+        BatchEnv::new(config(), env_config, DatasetSource::open(&dir).unwrap()).unwrap();
     let (a, b) = (live.reset(None).unwrap(), stored.reset(None).unwrap());
     assert_eq!(a.frames, b.frames);
     assert_eq!(a.labels, b.labels);
@@ -57,7 +73,10 @@ fn dataset_episodes_equal_live_episodes() {
     }
     let mut reader = DatasetReader::open(&dir).unwrap();
     assert_eq!(reader.scene_indices(), vec![0, 1, 2]);
-    assert_eq!(reader.scene(2).unwrap(), generate_scene(&config(), 5, 2).unwrap());
+    assert_eq!(
+        reader.scene(2).unwrap(),
+        generate_scene(&config(), 5, 2).unwrap()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -71,12 +90,18 @@ fn dataset_source_refuses_other_config_seed_and_bad_files() {
         source.scenes(&config(), 6, &[0]),
         Err(EpisodeError::DatasetMismatch { what: "seed", .. })
     ));
-    let other = SceneConfig { n_views: 9, ..config() };
+    let other = SceneConfig {
+        n_views: 9,
+        ..config()
+    };
     assert!(matches!(
         source.scenes(&other, 5, &[0]),
         Err(EpisodeError::DatasetMismatch { what: "config", .. })
     ));
-    assert!(matches!(source.scenes(&config(), 5, &[7]), Err(EpisodeError::Dataset { .. })));
+    assert!(matches!(
+        source.scenes(&config(), 5, &[7]),
+        Err(EpisodeError::Dataset { .. })
+    ));
 
     // Truncated shard: a named error, not a panic.
     let shard = dir.join("shard-00000.mcap");
@@ -90,10 +115,16 @@ fn dataset_source_refuses_other_config_seed_and_bad_files() {
     // Foreign file of the right size.
     std::fs::write(&shard, vec![7u8; bytes.len()]).unwrap();
     let mut reader = DatasetReader::open(&dir).unwrap();
-    assert!(matches!(reader.frames(1, &[0]), Err(EpisodeError::Dataset { .. })));
+    assert!(matches!(
+        reader.frames(1, &[0]),
+        Err(EpisodeError::Dataset { .. })
+    ));
     // Missing manifest.
     std::fs::remove_file(dir.join(MANIFEST_FILE)).unwrap();
-    assert!(matches!(DatasetReader::open(&dir), Err(EpisodeError::Dataset { .. })));
+    assert!(matches!(
+        DatasetReader::open(&dir),
+        Err(EpisodeError::Dataset { .. })
+    ));
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -105,8 +136,26 @@ fn dump_is_deterministic_and_refuses_another_seed() {
     let manifest = |d: &Path| std::fs::read_to_string(d.join(MANIFEST_FILE)).unwrap();
     assert_eq!(manifest(&a), manifest(&b));
     let status = Command::new(env!("CARGO_BIN_EXE_circumspect"))
-        .args(["dump", "--setup", "occluder", "--scenes", "3", "--shard-size", "2", "--seed", "6"])
-        .args(["--resolution", "32", "--n-views", "8", "--depth", "u16mm", "--out"])
+        .args([
+            "dump",
+            "--setup",
+            "occluder",
+            "--scenes",
+            "3",
+            "--shard-size",
+            "2",
+            "--seed",
+            "6",
+        ])
+        .args([
+            "--resolution",
+            "32",
+            "--n-views",
+            "8",
+            "--depth",
+            "u16mm",
+            "--out",
+        ])
         .arg(&a)
         .status()
         .unwrap();

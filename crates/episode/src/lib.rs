@@ -10,16 +10,16 @@ pub use dataset::{DatasetReader, DatasetSource};
 pub use error::EpisodeError;
 pub use frame_source::{FrameSource, LiveSource};
 pub use queries::Queries;
-pub use step_labels::StepLabels;
 pub use returns::{mc_returns, rewards};
+pub use step_labels::StepLabels;
 pub use success::{
     match_counts, match_counts_batch, success_rate, success_rate_batch, MatchCounts, ObjectGuess,
     DEFAULT_TOLERANCE_M,
 };
 
 mod assignment;
-pub mod dataset;
 mod batch_env;
+pub mod dataset;
 mod error;
 mod frame_source;
 mod queries;

@@ -44,7 +44,12 @@ impl PyDataset {
             Ok(mut reader) => Ok(f(&mut reader)),
             Err(_) => Err(()),
         })
-        .map_err(|()| error(Kind::Dataset, "the dataset reader was poisoned by an earlier panic"))?
+        .map_err(|()| {
+            error(
+                Kind::Dataset,
+                "the dataset reader was poisoned by an earlier panic",
+            )
+        })?
         .py()
     }
 }
@@ -126,7 +131,10 @@ impl PyDataset {
         if let Some(&bad) = views.iter().find(|&&v| v >= self.config.total_views()) {
             return Err(error(
                 Kind::Input,
-                format!("view {bad} is outside the rig of {} views", self.config.total_views()),
+                format!(
+                    "view {bad} is outside the rig of {} views",
+                    self.config.total_views()
+                ),
             ));
         }
         let frames = self.with_reader(py, |r| r.frames(index, &views))?;

@@ -131,7 +131,8 @@ impl DatasetReader {
             .next()
             .ok_or_else(|| dataset_error(&path, format!("no ground truth for scene {index}")))?
             .1;
-        String::from_utf8(data).map_err(|e| dataset_error(&path, format!("ground truth of scene {index}: {e}")))
+        String::from_utf8(data)
+            .map_err(|e| dataset_error(&path, format!("ground truth of scene {index}: {e}")))
     }
 
     /// Scene `index`'s ground truth.
@@ -141,7 +142,10 @@ impl DatasetReader {
     pub fn scene(&mut self, index: u64) -> Result<Scene, EpisodeError> {
         let json = self.ground_truth_json(index)?;
         let scene: Scene = serde_json::from_str(&json).map_err(|e| {
-            dataset_error(&self.shard_path(index), format!("ground truth of scene {index} is not a scene: {e}"))
+            dataset_error(
+                &self.shard_path(index),
+                format!("ground truth of scene {index} is not a scene: {e}"),
+            )
         })?;
         if scene.index != index {
             return Err(dataset_error(
@@ -169,13 +173,21 @@ impl DatasetReader {
     ///
     /// # Errors
     /// As [`DatasetReader::frames`].
-    pub fn append_view(&mut self, index: u64, view: usize, frames: &mut Frames) -> Result<(), EpisodeError> {
+    pub fn append_view(
+        &mut self,
+        index: u64,
+        view: usize,
+        frames: &mut Frames,
+    ) -> Result<(), EpisodeError> {
         let t = log_time_ns(index, view);
-        let (path, messages) = self.read_messages(index, &[TOPIC_COLOR, TOPIC_DEPTH, TOPIC_MASK], t, t + 1)?;
-        let bad = |reason: String| dataset_error(&path, format!("scene {index} view {view}: {reason}"));
+        let (path, messages) =
+            self.read_messages(index, &[TOPIC_COLOR, TOPIC_DEPTH, TOPIC_MASK], t, t + 1)?;
+        let bad =
+            |reason: String| dataset_error(&path, format!("scene {index} view {view}: {reason}"));
         let (mut rgb, mut depth, mut mask) = (None, None, None);
         for (topic, data) in messages {
-            let image = RawImage::decode(data.as_slice()).map_err(|e| bad(format!("{topic}: {e}")))?;
+            let image =
+                RawImage::decode(data.as_slice()).map_err(|e| bad(format!("{topic}: {e}")))?;
             match topic.as_str() {
                 TOPIC_COLOR => rgb = Some(image),
                 TOPIC_DEPTH => depth = Some(image),
@@ -191,11 +203,18 @@ impl DatasetReader {
             frames.width = w;
             frames.height = h;
         } else if (frames.width, frames.height) != (w, h) {
-            return Err(bad(format!("size {w}x{h} differs from {}x{}", frames.width, frames.height)));
+            return Err(bad(format!(
+                "size {w}x{h} differs from {}x{}",
+                frames.width, frames.height
+            )));
         }
         let n = w as usize * h as usize;
         let check = |image: &RawImage, encoding: &str, bytes_per_pixel: usize| {
-            if image.encoding != encoding || image.width != w || image.height != h || image.data.len() != n * bytes_per_pixel {
+            if image.encoding != encoding
+                || image.width != w
+                || image.height != h
+                || image.data.len() != n * bytes_per_pixel
+            {
                 Err(bad(format!(
                     "expected {encoding} {w}x{h}, got {} {}x{} with {} bytes",
                     image.encoding,
@@ -247,14 +266,18 @@ impl DatasetReader {
         let Some((shard, entry)) = self.manifest.shard_of(index) else {
             return Err(dataset_error(
                 &self.dir.join(super::MANIFEST_FILE),
-                format!("scene {index} is not in the dump ({} scenes in finished shards)", self.len()),
+                format!(
+                    "scene {index} is not in the dump ({} scenes in finished shards)",
+                    self.len()
+                ),
             ));
         };
         if let Some(pos) = self.open.iter().position(|o| o.shard == shard) {
             return Ok(pos);
         }
         let path = self.dir.join(&entry.file);
-        let mut file = File::open(&path).map_err(|e| dataset_error(&path, format!("cannot open shard: {e}")))?;
+        let mut file = File::open(&path)
+            .map_err(|e| dataset_error(&path, format!("cannot open shard: {e}")))?;
         let size = file
             .metadata()
             .map_err(|e| dataset_error(&path, e.to_string()))?
@@ -262,7 +285,10 @@ impl DatasetReader {
         if size != entry.size_bytes {
             return Err(dataset_error(
                 &path,
-                format!("shard is {size} bytes, the manifest says {} (truncated or replaced)", entry.size_bytes),
+                format!(
+                    "shard is {size} bytes, the manifest says {} (truncated or replaced)",
+                    entry.size_bytes
+                ),
             ));
         }
         let summary = read_summary(&path, &mut file, size)?;
@@ -307,8 +333,12 @@ impl DatasetReader {
                         .file
                         .seek(SeekFrom::Start(offset))
                         .and_then(|_| shard.file.read_exact(&mut chunk))
-                        .map_err(|e| dataset_error(&path, format!("reading chunk at {offset}: {e}")))?;
-                    reader.insert_chunk_record_data(offset, &chunk).map_err(err)?;
+                        .map_err(|e| {
+                            dataset_error(&path, format!("reading chunk at {offset}: {e}"))
+                        })?;
+                    reader
+                        .insert_chunk_record_data(offset, &chunk)
+                        .map_err(err)?;
                 }
                 IndexedReadEvent::Message { header, data } => {
                     let topic = shard
@@ -327,12 +357,16 @@ impl DatasetReader {
 }
 
 fn read_summary(path: &Path, file: &mut File, size: u64) -> Result<mcap::Summary, EpisodeError> {
-    let not_ours = |reason: String| dataset_error(path, format!("not a complete MCAP shard: {reason}"));
-    let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
+    let not_ours =
+        |reason: String| dataset_error(path, format!("not a complete MCAP shard: {reason}"));
+    let mut reader =
+        SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
     while let Some(event) = reader.next_event() {
         match event.map_err(|e| not_ours(e.to_string()))? {
             SummaryReadEvent::ReadRequest(need) => {
-                let read = file.read(reader.insert(need)).map_err(|e| not_ours(e.to_string()))?;
+                let read = file
+                    .read(reader.insert(need))
+                    .map_err(|e| not_ours(e.to_string()))?;
                 reader.notify_read(read);
             }
             SummaryReadEvent::SeekRequest(to) => {
@@ -341,12 +375,22 @@ fn read_summary(path: &Path, file: &mut File, size: u64) -> Result<mcap::Summary
             }
         }
     }
-    reader.finish().ok_or_else(|| not_ours("it has no summary section (truncated?)".into()))
+    reader
+        .finish()
+        .ok_or_else(|| not_ours("it has no summary section (truncated?)".into()))
 }
 
 /// Check that the shard carries the `circumspect` metadata record.
-fn check_metadata(path: &Path, file: &mut File, summary: &mcap::Summary) -> Result<(), EpisodeError> {
-    let Some(index) = summary.metadata_indexes.iter().find(|m| m.name == METADATA_NAME) else {
+fn check_metadata(
+    path: &Path,
+    file: &mut File,
+    summary: &mcap::Summary,
+) -> Result<(), EpisodeError> {
+    let Some(index) = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == METADATA_NAME)
+    else {
         return Err(dataset_error(
             path,
             format!("MCAP file without `{METADATA_NAME}` metadata: not a circumspect dump"),
@@ -359,7 +403,14 @@ fn check_metadata(path: &Path, file: &mut File, summary: &mcap::Summary) -> Resu
     // Record: opcode (1 byte), length (u64 LE), body.
     let body = record.get(9..).unwrap_or_default();
     match record.first().map(|&op| mcap::read::parse_record(op, body)) {
-        Some(Ok(mcap::records::Record::Metadata(m))) if m.name == METADATA_NAME && m.metadata.contains_key("config") => Ok(()),
-        _ => Err(dataset_error(path, "malformed `circumspect` metadata record")),
+        Some(Ok(mcap::records::Record::Metadata(m)))
+            if m.name == METADATA_NAME && m.metadata.contains_key("config") =>
+        {
+            Ok(())
+        }
+        _ => Err(dataset_error(
+            path,
+            "malformed `circumspect` metadata record",
+        )),
     }
 }

@@ -74,13 +74,20 @@ impl FrameSource for DatasetSource {
             .collect()
     }
 
-    fn frames(&mut self, rig: &CameraRig, views: &[(&Scene, usize)]) -> Result<Frames, EpisodeError> {
+    fn frames(
+        &mut self,
+        rig: &CameraRig,
+        views: &[(&Scene, usize)],
+    ) -> Result<Frames, EpisodeError> {
         let mut frames = Frames::default();
         for &(scene, view) in views {
             if view >= rig.views.len() {
                 return Err(EpisodeError::InvalidArgument {
                     name: "view",
-                    reason: format!("view {view} is outside the rig of {} views", rig.views.len()),
+                    reason: format!(
+                        "view {view} is outside the rig of {} views",
+                        rig.views.len()
+                    ),
                 });
             }
             self.reader.append_view(scene.index, view, &mut frames)?;

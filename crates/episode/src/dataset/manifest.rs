@@ -57,13 +57,17 @@ impl Manifest {
     /// `Dataset` naming the file when it is missing or not a manifest.
     pub fn read(dir: &Path) -> Result<Self, EpisodeError> {
         let path = dir.join(MANIFEST_FILE);
-        let text = std::fs::read_to_string(&path).map_err(|e| dataset_error(&path, format!("cannot read the manifest: {e}")))?;
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| dataset_error(&path, format!("cannot read the manifest: {e}")))?;
         let manifest: Manifest = serde_json::from_str(&text)
             .map_err(|e| dataset_error(&path, format!("not a circumspect manifest: {e}")))?;
         if manifest.format_version != FORMAT_VERSION {
             return Err(dataset_error(
                 &path,
-                format!("format version {} (this build reads {FORMAT_VERSION})", manifest.format_version),
+                format!(
+                    "format version {} (this build reads {FORMAT_VERSION})",
+                    manifest.format_version
+                ),
             ));
         }
         Ok(manifest)
@@ -77,7 +81,8 @@ impl Manifest {
         use std::io::Write;
         let path = dir.join(MANIFEST_FILE);
         let tmp = dir.join(format!("{MANIFEST_FILE}.tmp"));
-        let text = serde_json::to_string_pretty(self).map_err(|e| dataset_error(&path, e.to_string()))?;
+        let text =
+            serde_json::to_string_pretty(self).map_err(|e| dataset_error(&path, e.to_string()))?;
         let io = |e: std::io::Error| dataset_error(&tmp, e.to_string());
         let mut file = std::fs::File::create(&tmp).map_err(io)?;
         file.write_all(text.as_bytes()).map_err(io)?;
@@ -92,7 +97,10 @@ impl Manifest {
     /// Scene indices held by the finished shards, ascending.
     #[must_use]
     pub fn scene_indices(&self) -> Vec<u64> {
-        self.shards.iter().flat_map(|s| s.first_index..s.end_index).collect()
+        self.shards
+            .iter()
+            .flat_map(|s| s.first_index..s.end_index)
+            .collect()
     }
 
     /// The shard holding scene `index`.
@@ -137,7 +145,11 @@ pub fn sha256_file(path: &Path) -> Result<String, EpisodeError> {
         }
         hasher.update(&buf[..n]);
     }
-    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    Ok(hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
 }
 
 /// A `Dataset` error about `path`.

@@ -146,7 +146,11 @@ impl ShardWriter {
             .map_err(err)?;
         let none = BTreeMap::new();
         let raw = writer
-            .add_schema("foxglove.RawImage", "protobuf", foxglove::RAW_IMAGE_DESCRIPTOR)
+            .add_schema(
+                "foxglove.RawImage",
+                "protobuf",
+                foxglove::RAW_IMAGE_DESCRIPTOR,
+            )
             .map_err(err)?;
         let calib = writer
             .add_schema(
@@ -156,23 +160,45 @@ impl ShardWriter {
             )
             .map_err(err)?;
         let tf = writer
-            .add_schema("foxglove.FrameTransforms", "protobuf", foxglove::FRAME_TRANSFORMS_DESCRIPTOR)
+            .add_schema(
+                "foxglove.FrameTransforms",
+                "protobuf",
+                foxglove::FRAME_TRANSFORMS_DESCRIPTOR,
+            )
             .map_err(err)?;
         let scene = writer
-            .add_schema("foxglove.SceneUpdate", "protobuf", foxglove::SCENE_UPDATE_DESCRIPTOR)
+            .add_schema(
+                "foxglove.SceneUpdate",
+                "protobuf",
+                foxglove::SCENE_UPDATE_DESCRIPTOR,
+            )
             .map_err(err)?;
         let gt = writer
-            .add_schema("circumspect.GroundTruth", "jsonschema", GROUND_TRUTH_SCHEMA.as_bytes())
+            .add_schema(
+                "circumspect.GroundTruth",
+                "jsonschema",
+                GROUND_TRUTH_SCHEMA.as_bytes(),
+            )
             .map_err(err)?;
         let channels = Channels {
-            color: writer.add_channel(raw, TOPIC_COLOR, "protobuf", &none).map_err(err)?,
-            depth: writer.add_channel(raw, TOPIC_DEPTH, "protobuf", &none).map_err(err)?,
-            mask: writer.add_channel(raw, TOPIC_MASK, "protobuf", &none).map_err(err)?,
+            color: writer
+                .add_channel(raw, TOPIC_COLOR, "protobuf", &none)
+                .map_err(err)?,
+            depth: writer
+                .add_channel(raw, TOPIC_DEPTH, "protobuf", &none)
+                .map_err(err)?,
+            mask: writer
+                .add_channel(raw, TOPIC_MASK, "protobuf", &none)
+                .map_err(err)?,
             calibration: writer
                 .add_channel(calib, TOPIC_CALIBRATION, "protobuf", &none)
                 .map_err(err)?,
-            tf: writer.add_channel(tf, TOPIC_TF, "protobuf", &none).map_err(err)?,
-            scene: writer.add_channel(scene, TOPIC_SCENE, "protobuf", &none).map_err(err)?,
+            tf: writer
+                .add_channel(tf, TOPIC_TF, "protobuf", &none)
+                .map_err(err)?,
+            scene: writer
+                .add_channel(scene, TOPIC_SCENE, "protobuf", &none)
+                .map_err(err)?,
             ground_truth: writer
                 .add_channel(gt, TOPIC_GROUND_TRUTH, "json", &none)
                 .map_err(err)?,
@@ -183,9 +209,15 @@ impl ShardWriter {
             ("config".to_string(), config_json),
             ("seed".to_string(), seed.to_string()),
             ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
-            ("format_version".to_string(), super::FORMAT_VERSION.to_string()),
+            (
+                "format_version".to_string(),
+                super::FORMAT_VERSION.to_string(),
+            ),
             ("depth".to_string(), depth.name().to_string()),
-            ("log_time".to_string(), "(scene_index * 1000 + view) * 1000000 ns".to_string()),
+            (
+                "log_time".to_string(),
+                "(scene_index * 1000 + view) * 1000000 ns".to_string(),
+            ),
         ]);
         writer
             .write_metadata(&mcap::records::Metadata {
@@ -203,7 +235,12 @@ impl ShardWriter {
         })
     }
 
-    fn put(&mut self, channel: u16, log_time: u64, message: &impl prost::Message) -> Result<(), EpisodeError> {
+    fn put(
+        &mut self,
+        channel: u16,
+        log_time: u64,
+        message: &impl prost::Message,
+    ) -> Result<(), EpisodeError> {
         self.scratch.clear();
         message
             .encode(&mut self.scratch)
@@ -247,7 +284,10 @@ impl ShardWriter {
             return Err(EpisodeError::Shape {
                 what: "frames",
                 expected: format!("{} views of {}x{}", rig.views.len(), k.width, k.height),
-                got: format!("{} views of {}x{}", frames.count, frames.width, frames.height),
+                got: format!(
+                    "{} views of {}x{}",
+                    frames.count, frames.width, frames.height
+                ),
             });
         }
         if rig.views.len() > MAX_VIEWS_PER_SCENE {
@@ -268,15 +308,30 @@ impl ShardWriter {
             distortion_model: "plumb_bob".into(),
             d: vec![0.0; 5],
             k: vec![
-                f64::from(k.fx), 0.0, f64::from(k.cx),
-                0.0, f64::from(k.fy), f64::from(k.cy),
-                0.0, 0.0, 1.0,
+                f64::from(k.fx),
+                0.0,
+                f64::from(k.cx),
+                0.0,
+                f64::from(k.fy),
+                f64::from(k.cy),
+                0.0,
+                0.0,
+                1.0,
             ],
             r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
             p: vec![
-                f64::from(k.fx), 0.0, f64::from(k.cx), 0.0,
-                0.0, f64::from(k.fy), f64::from(k.cy), 0.0,
-                0.0, 0.0, 1.0, 0.0,
+                f64::from(k.fx),
+                0.0,
+                f64::from(k.cx),
+                0.0,
+                0.0,
+                f64::from(k.fy),
+                f64::from(k.cy),
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                0.0,
             ],
         };
         for (v, pose) in rig.views.iter().enumerate() {
@@ -317,7 +372,11 @@ impl ShardWriter {
                 step,
                 data,
             };
-            self.put(self.channels.color, t, &image("rgb8", 3 * w, view.rgb.to_vec()))?;
+            self.put(
+                self.channels.color,
+                t,
+                &image("rgb8", 3 * w, view.rgb.to_vec()),
+            )?;
             let depth = match self.depth {
                 DepthEncoding::F32 => image(
                     "32FC1",
@@ -329,12 +388,18 @@ impl ShardWriter {
                     2 * w,
                     view.depth_m
                         .iter()
-                        .flat_map(|z| ((z * 1000.0).round().clamp(0.0, 65535.0) as u16).to_le_bytes())
+                        .flat_map(|z| {
+                            ((z * 1000.0).round().clamp(0.0, 65535.0) as u16).to_le_bytes()
+                        })
                         .collect(),
                 ),
             };
             self.put(self.channels.depth, t, &depth)?;
-            self.put(self.channels.mask, t, &image("mono8", w, view.mask.to_vec()))?;
+            self.put(
+                self.channels.mask,
+                t,
+                &image("mono8", w, view.mask.to_vec()),
+            )?;
         }
         Ok(())
     }
@@ -345,13 +410,16 @@ impl ShardWriter {
     /// `Dataset` naming the file on I/O failure.
     pub fn finish(mut self) -> Result<(), EpisodeError> {
         let path = self.path.clone();
-        self.writer.finish().map_err(|e| dataset_error(&path, e.to_string()))?;
+        self.writer
+            .finish()
+            .map_err(|e| dataset_error(&path, e.to_string()))?;
         let file = self
             .writer
             .into_inner()
             .into_inner()
             .map_err(|e| dataset_error(&path, e.to_string()))?;
-        file.sync_all().map_err(|e| dataset_error(&path, e.to_string()))
+        file.sync_all()
+            .map_err(|e| dataset_error(&path, e.to_string()))
     }
 }
 
@@ -425,25 +493,37 @@ fn scene_update(scene: &Scene, t: u64) -> SceneUpdate {
                     color: c,
                 });
             }
-            ShapeDims::Cylinder { radius_m, half_height_m } => entity.cylinders.push(cylinder(
+            ShapeDims::Cylinder {
+                radius_m,
+                half_height_m,
+            } => entity.cylinders.push(cylinder(
                 pose(Quat::IDENTITY),
                 2.0 * f64::from(radius_m),
                 2.0 * f64::from(half_height_m),
                 1.0,
             )),
-            ShapeDims::Cone { radius_m, half_height_m } => entity.cylinders.push(cylinder(
+            ShapeDims::Cone {
+                radius_m,
+                half_height_m,
+            } => entity.cylinders.push(cylinder(
                 pose(Quat::IDENTITY),
                 2.0 * f64::from(radius_m),
                 2.0 * f64::from(half_height_m),
                 0.0,
             )),
-            ShapeDims::Capsule { radius_m, half_segment_m } => entity.cylinders.push(cylinder(
+            ShapeDims::Capsule {
+                radius_m,
+                half_segment_m,
+            } => entity.cylinders.push(cylinder(
                 pose(Quat::from_rotation_y(std::f32::consts::FRAC_PI_2)),
                 2.0 * f64::from(radius_m),
                 2.0 * f64::from(half_segment_m + radius_m),
                 1.0,
             )),
-            ShapeDims::Pyramid { half_base_m, half_height_m } => entity.cylinders.push(cylinder(
+            ShapeDims::Pyramid {
+                half_base_m,
+                half_height_m,
+            } => entity.cylinders.push(cylinder(
                 pose(Quat::IDENTITY),
                 2.0 * f64::from(half_base_m),
                 2.0 * f64::from(half_height_m),
@@ -458,8 +538,17 @@ fn scene_update(scene: &Scene, t: u64) -> SceneUpdate {
                 position: Some(vector(Vec3::from_array(occluder.position_world))),
                 orientation: Some(quaternion(Quat::IDENTITY)),
             }),
-            size: Some(Vector3 { x: hx, y: hy, z: hz }),
-            color: Some(Color { r: 0.6, g: 0.6, b: 0.6, a: 1.0 }),
+            size: Some(Vector3 {
+                x: hx,
+                y: hy,
+                z: hz,
+            }),
+            color: Some(Color {
+                r: 0.6,
+                g: 0.6,
+                b: 0.6,
+                a: 1.0,
+            }),
         });
     }
     SceneUpdate {
