@@ -13,6 +13,7 @@ pub use assignment::{
     Parallelism,
 };
 pub use batch_env::{BatchEnv, EnvConfig, Move, Split, StepOutput, TEST_FIRST_INDEX};
+pub use dataset::{DatasetReader, DatasetSource};
 pub use error::EpisodeError;
 pub use frame_source::{FrameSource, LiveSource};
 pub use queries::Queries;
@@ -25,6 +26,7 @@ pub use success::{
 
 mod assignment;
 mod batch_env;
+pub mod dataset;
 mod error;
 mod frame_source;
 mod queries;
