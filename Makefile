@@ -114,4 +114,4 @@ fuzz:
 # SIGKILL a training run and a dataset dump at seeded random points, resume, compare.
 kill-test: sysdeps .stamps/train
 	$(CARGO) build --release --bin circumspect
-	$(PY) scripts/kill_resume.py
+	$(PY) scripts/kill_resume.py --require-dump

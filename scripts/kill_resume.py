@@ -16,11 +16,14 @@ train
 
 dump
     ``circumspect dump --setup plain --scenes 20 --shard-size 5 --seed 1`` into a reference
-    directory, uninterrupted; then into a second directory, SIGKILLed at random points and
-    re-run until it exits 0. The manifests (every shard's file, scene range, size and
-    SHA-256) must be equal, each shard file's SHA-256 must match its manifest entry, and no
-    ``.partial``/``.tmp`` file may be left behind. Skipped (reported as SKIPPED) when the
-    binary has no ``dump`` subcommand, unless ``--require-dump``.
+    directory, uninterrupted. Then ``--dump-rounds`` times into a fresh directory: SIGKILLed
+    after a random delay (within one uninterrupted dump's time), re-run and killed again,
+    until a run completes on its own or ``--kills`` kills have landed, then re-run to
+    completion. Each round's manifest (every shard's file, scene range, size and SHA-256) must
+    equal the reference's, each shard file's SHA-256 must match its entry, no
+    ``.partial``/``.tmp`` file or unlisted shard may be left behind, and one more run over the
+    complete dump must change no file. Skipped (reported as SKIPPED) when the binary has no
+    ``dump`` subcommand, unless ``--require-dump``.
 
 Exit status: 0 when every experiment that ran passed, 1 on any mismatch or failure.
 Run via ``make kill-test`` or ``python scripts/kill_resume.py --help``.
@@ -363,54 +366,62 @@ def experiment_dump(args: argparse.Namespace, rng: random.Random, work: Path) ->
         log(f"dump: SKIPPED: {msg}")
         return {"name": "dump", "passed": True, "skipped": msg}
     logfile = work / "dump.log"
-    ref, out = work / "dump_ref", work / "dump_killed"
+    ref = work / "dump_ref"
     log("dump: reference dump ...")
     t_ref, _ = run_to_end(dump_command(binary, ref), logfile, args.timeout)
     ref_manifest = check_dump_dir(ref)
-    log(f"dump: reference took {t_ref:.1f}s, {len(ref_manifest['shards'])} shards")
-    trials: list[dict[str, Any]] = []
     n_shards = len(ref_manifest["shards"])
-    done = 0
-    for trial in range(args.kills):
-        # Within the time the shards still missing take (finished shards are skipped).
-        delay = rng.uniform(0.05, 0.95) * t_ref * max(1 - done / n_shards, 0.25)
-        killed, rc = run_and_kill(dump_command(binary, out), logfile, delay)
-        done = len(json.loads((out / "manifest.json").read_text())["shards"]) if (out / "manifest.json").is_file() else 0
-        trials.append({"trial": trial, "delay_s": round(delay, 2), "killed": killed, "rc": rc,
-                       "shards_in_manifest_after": done})  # fmt: skip
-        log(f"dump: kill {trial}: {trials[-1]}")
-        if not killed:
-            if rc != 0:
-                raise Failure(f"dump: interrupted dump exited {rc} on its own (log: {logfile})")
-            break
-    # The final re-run is not killed: it must complete the dump.
-    run_to_end(dump_command(binary, out), logfile, args.timeout)
-    manifest = check_dump_dir(out)
-    problems = []
-    if manifest != ref_manifest:
-        diff = [k for k in ref_manifest if ref_manifest.get(k) != manifest.get(k)]
-        problems.append(f"manifest differs from the uninterrupted dump's in {diff}")
-    # Idempotence: one more run over a complete dump must change nothing.
-    before = {p.name: sha256(p) for p in out.iterdir()}
-    run_to_end(dump_command(binary, out), logfile, args.timeout)
-    after = {p.name: sha256(p) for p in out.iterdir()}
-    if before != after:
-        problems.append("re-running over a complete dump changed its files")
+    log(f"dump: reference took {t_ref:.1f}s, {n_shards} shards")
+    problems: list[str] = []
+    rounds: list[dict[str, Any]] = []
+    for r in range(args.dump_rounds):
+        # Each round: a fresh directory, killed again and again (a random delay within one
+        # uninterrupted dump's time, start-up included) until a run completes on its own or
+        # --kills kills have landed, then one last run that must complete it.
+        out = work / f"dump_killed_{r}"
+        trials: list[dict[str, Any]] = []
+        for trial in range(args.kills):
+            delay = rng.uniform(0.0, 1.0) * t_ref
+            killed, rc = run_and_kill(dump_command(binary, out), logfile, delay)
+            mpath = out / "manifest.json"
+            done = len(json.loads(mpath.read_text())["shards"]) if mpath.is_file() else 0
+            partial = sorted(p.name for p in out.glob("*.partial")) if out.is_dir() else []
+            trials.append({"delay_s": round(delay, 3), "killed": killed, "rc": rc, "shards_done": done,
+                           "partial_left": partial})  # fmt: skip
+            if not killed:
+                if rc != 0:
+                    raise Failure(f"dump: interrupted dump exited {rc} on its own (log: {logfile})")
+                break
+        run_to_end(dump_command(binary, out), logfile, args.timeout)
+        manifest = check_dump_dir(out)
+        if manifest != ref_manifest:
+            diff = [k for k in ref_manifest if ref_manifest.get(k) != manifest.get(k)]
+            problems.append(f"round {r}: manifest differs from the uninterrupted dump's in {diff}")
+        # Idempotence: one more run over a complete dump must change nothing.
+        before = {p.name: sha256(p) for p in out.iterdir()}
+        run_to_end(dump_command(binary, out), logfile, args.timeout)
+        if before != {p.name: sha256(p) for p in out.iterdir()}:
+            problems.append(f"round {r}: re-running over a complete dump changed its files")
+        kills = sum(t["killed"] for t in trials)
+        rounds.append({"round": r, "kills": kills, "trials": trials})
+        log(f"dump: round {r}: {kills} kills, shards done after each: {[t['shards_done'] for t in trials]}, "
+            f"manifest equal: {manifest == ref_manifest}")  # fmt: skip
     return {
         "name": "dump",
         "passed": not problems,
         "problems": problems,
-        "reference_seconds": round(t_ref, 1),
-        "kills": sum(t["killed"] for t in trials),
-        "trials": trials,
-        "shards": [(e["file"], e["sha256"][:16]) for e in manifest["shards"]],
+        "reference_seconds": round(t_ref, 2),
+        "kills": sum(x["kills"] for x in rounds),
+        "rounds": rounds,
+        "shards": [(e["file"], e["sha256"][:16]) for e in ref_manifest["shards"]],
     }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seed", type=int, default=8, help="seed of the kill points (default 8)")
-    ap.add_argument("--kills", type=int, default=4, help="SIGKILLs per experiment (default 4)")
+    ap.add_argument("--kills", type=int, default=4, help="SIGKILLs per training run / per dump round (default 4)")
+    ap.add_argument("--dump-rounds", type=int, default=4, help="fresh dump directories to kill into (default 4)")
     ap.add_argument("--updates", type=int, default=150, help="training updates of the tiny run (default 150)")
     ap.add_argument("--only", choices=["train", "dump"], help="run one experiment only")
     ap.add_argument("--binary", default=str(REPO / "target/release/circumspect"), help="circumspect CLI binary")
