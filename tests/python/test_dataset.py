@@ -62,7 +62,7 @@ def test_an_independent_reader_decodes_every_channel_and_frames_equal_the_render
             metadata = {m.name: m.metadata for m in reader.iter_metadata()}
             assert "circumspect" in metadata
             assert json.loads(metadata["circumspect"]["seed"]) == 4
-            for schema, channel, message, decoded in reader.iter_decoded_messages():
+            for _schema, channel, message, decoded in reader.iter_decoded_messages():
                 topics[channel.topic] = topics.get(channel.topic, 0) + 1
                 if channel.topic in ("/camera/color", "/camera/depth"):
                     scene_index, view = divmod(message.log_time // 1_000_000, 1000)

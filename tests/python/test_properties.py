@@ -88,6 +88,6 @@ def test_batch_env_accepts_exactly_valid_actions(env: cs.BatchEnv, actions: list
         return
     _, labels = env.step(np.array(actions, dtype=np.int64))
     moves = env.actions
-    expected = [(v + moves[a]) % 12 for v, a in zip(before, actions)]
+    expected = [(v + moves[a]) % 12 for v, a in zip(before, actions, strict=True)]
     assert env.views() == expected
     assert labels["view"].tolist() == expected and labels["frame"] == 1

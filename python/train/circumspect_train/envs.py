@@ -11,7 +11,6 @@ uses the same scene config, hence the same scene distribution. Evaluation uses t
 
 from __future__ import annotations
 
-import circumspect as cs
 import numpy as np
 import torch
 
@@ -20,6 +19,8 @@ import torch
 # driver (lavapipe, which links its own LLVM) segfaults the process, so it is loaded here,
 # before any env exists.
 import torch._dynamo
+
+import circumspect as cs
 
 DEFAULT_ACTIONS = (-5, -2, -1, 0, 1, 2, 5)
 _SEED_STRIDE = 1 << 32

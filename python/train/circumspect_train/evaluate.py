@@ -19,11 +19,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import circumspect as cs
 import numpy as np
 import torch
 from tqdm import tqdm
 
+import circumspect as cs
 from circumspect_train import checkpoint, streams
 from circumspect_train.cli import parse
 from circumspect_train.envs import frame_tensor, make_env

@@ -9,9 +9,10 @@ head is regressed with a squared error on G_i = Σ_t γ^t r_{i+t}, which
 
 from __future__ import annotations
 
-import circumspect as cs
 import numpy as np
 import torch
+
+import circumspect as cs
 
 
 def epsilon(episode: int, decay: float = 0.9999, start: float = 1.0, floor: float = 0.0) -> float:

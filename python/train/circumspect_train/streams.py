@@ -11,11 +11,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import circumspect as cs
 import numpy as np
 import torch
 from torch.nn import functional as F
 
+import circumspect as cs
 from circumspect_train.model import NUM_COLOURS, HeadOutputs, Queries
 
 STREAMS = ("enumerate", "count", "exists", "locate", "on_top", "below_shape", "screen")

@@ -21,7 +21,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import circumspect as cs
 import numpy as np
 import torch
 from torch import distributed as dist
@@ -29,6 +28,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+import circumspect as cs
 from circumspect_train import checkpoint, rl, streams
 from circumspect_train.cli import parse
 from circumspect_train.envs import frame_tensor, make_env, scene_seed
