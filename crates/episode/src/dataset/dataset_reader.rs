@@ -16,8 +16,8 @@ use prost::Message as _;
 use super::foxglove::RawImage;
 use super::manifest::{dataset_error, Manifest};
 use super::shard_writer::{
-    log_time_ns, DepthEncoding, METADATA_NAME, TOPIC_COLOR, TOPIC_DEPTH, TOPIC_GROUND_TRUTH,
-    TOPIC_MASK,
+    log_time_ns, DepthEncoding, CHUNK_SIZE_BYTES, METADATA_NAME, TOPIC_COLOR, TOPIC_DEPTH,
+    TOPIC_GROUND_TRUTH, TOPIC_MASK,
 };
 use crate::error::EpisodeError;
 
@@ -292,6 +292,7 @@ impl DatasetReader {
             ));
         }
         let summary = read_summary(&path, &mut file, size)?;
+        check_summary_bounds(&path, &summary, size, &self.config)?;
         check_metadata(&path, &mut file, &summary)?;
         if self.open.len() >= CACHED_SHARDS {
             self.open.pop_front();
@@ -378,6 +379,47 @@ fn read_summary(path: &Path, file: &mut File, size: u64) -> Result<mcap::Summary
     reader
         .finish()
         .ok_or_else(|| not_ours("it has no summary section (truncated?)".into()))
+}
+
+/// The chunk and metadata indexes of a shard's summary must lie inside the file, and no
+/// chunk may claim more uncompressed bytes than the writer can put in one (its chunk size
+/// plus one message: an image of the config's resolution, or a ground truth document).
+/// These fields size buffers that are allocated before anything is read (here, and in the
+/// MCAP crate's decompressor), so a corrupt summary would otherwise abort the process on a
+/// failed allocation instead of giving an error. Found by `fuzz/fuzz_targets/mcap_reader.rs`.
+fn check_summary_bounds(
+    path: &Path,
+    summary: &mcap::Summary,
+    size: u64,
+    config: &SceneConfig,
+) -> Result<(), EpisodeError> {
+    let bad = |reason: String| dataset_error(path, format!("corrupt MCAP summary: {reason}"));
+    let [w, h] = config.resolution;
+    let max_uncompressed = CHUNK_SIZE_BYTES + (16 * u64::from(w) * u64::from(h)).max(64 << 20);
+    for c in &summary.chunk_indexes {
+        let end = c.chunk_start_offset.checked_add(c.chunk_length);
+        if end.is_none_or(|e| e > size) || c.compressed_size > c.chunk_length {
+            return Err(bad(format!(
+                "chunk at {} of {} bytes ({} compressed) does not fit the {size}-byte file",
+                c.chunk_start_offset, c.chunk_length, c.compressed_size
+            )));
+        }
+        if c.uncompressed_size > max_uncompressed {
+            return Err(bad(format!(
+                "chunk at {} claims {} uncompressed bytes, more than the {max_uncompressed} a dump writes",
+                c.chunk_start_offset, c.uncompressed_size
+            )));
+        }
+    }
+    for m in &summary.metadata_indexes {
+        if m.offset.checked_add(m.length).is_none_or(|e| e > size) {
+            return Err(bad(format!(
+                "metadata `{}` at {} of {} bytes does not fit the {size}-byte file",
+                m.name, m.offset, m.length
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Check that the shard carries the `circumspect` metadata record.
