@@ -9,7 +9,8 @@
 //!
 //! The fixtures (`fuzz/fixtures/mcap_reader/`) are a 2-scene, 2-view, 8x8 dump written by
 //! `circumspect dump`; the seeds (`fuzz/seeds/mcap_reader/`) are that shard and manifest,
-//! whole and truncated.
+//! whole, truncated and edited, plus the inputs that once crashed it (`regression_*`). The
+//! intact fixture must read back completely, so a check that rejects valid shards fails too.
 #![no_main]
 
 use std::path::PathBuf;
@@ -50,9 +51,23 @@ fuzz_target!(|data: &[u8]| {
     std::fs::write(dir.join(SHARD_FILE), shard).expect("write shard");
     std::fs::write(dir.join(MANIFEST_FILE), manifest).expect("write manifest");
 
-    let Ok(mut reader) = DatasetReader::open(dir) else {
-        return;
+    let intact = shard == SHARD && (mode % 2 == 0 || content == MANIFEST.as_bytes());
+    let mut reader = match DatasetReader::open(dir) {
+        Ok(reader) => reader,
+        Err(e) => {
+            assert!(!intact, "the intact fixture dump does not open: {e}");
+            return;
+        }
     };
+    if intact {
+        // The oracle for false alarms: the untouched fixture must read back completely.
+        for index in 0..2 {
+            let scene = reader.scene(index).expect("fixture scene reads");
+            assert_eq!(scene.index, index);
+            let frames = reader.frames(index, &[0, 1]).expect("fixture frames read");
+            assert_eq!(frames.count, 2);
+        }
+    }
     let _ = (reader.len(), reader.is_empty(), reader.seed(), reader.depth_encoding());
     let _ = reader.config().total_views();
     if reader.len() <= 100_000 {
