@@ -63,21 +63,22 @@ fn step(c: &mut Criterion) {
         .iter()
         .map(|s| Queries::draw(s, &scene_config, &mut SceneRng::new(0, s.index, 1)))
         .collect();
+    let label_all = || {
+        let mut labels = StepLabels::with_capacity(NUM_ENVS, scene_config.max_objects);
+        let n = frames.pixels_per_view();
+        for (k, scene) in scenes.iter().enumerate() {
+            let _ = labels.push(
+                scene,
+                &rig,
+                k % rig.views.len(),
+                &queries[k],
+                &frames.mask[k * n..(k + 1) * n],
+            );
+        }
+        labels
+    };
     group.bench_function("labels_only_64_envs", |b| {
-        b.iter(|| {
-            let mut labels = StepLabels::with_capacity(NUM_ENVS, scene_config.max_objects);
-            let n = frames.pixels_per_view();
-            for (k, scene) in scenes.iter().enumerate() {
-                let _ = labels.push(
-                    scene,
-                    &rig,
-                    k % rig.views.len(),
-                    &queries[k],
-                    &frames.mask[k * n..(k + 1) * n],
-                );
-            }
-            std::hint::black_box(labels.count.len());
-        });
+        b.iter(|| std::hint::black_box(label_all().count.len()));
     });
     group.finish();
 
@@ -101,17 +102,7 @@ fn step(c: &mut Criterion) {
     let render_s = start.elapsed().as_secs_f64() / (rounds * NUM_ENVS) as f64;
     let start = Instant::now();
     for _ in 0..rounds {
-        let mut labels = StepLabels::with_capacity(NUM_ENVS, scene_config.max_objects);
-        let n = frames.pixels_per_view();
-        for (k, scene) in scenes.iter().enumerate() {
-            let _ = labels.push(
-                scene,
-                &rig,
-                k % rig.views.len(),
-                &queries[k],
-                &frames.mask[k * n..(k + 1) * n],
-            );
-        }
+        std::hint::black_box(label_all());
     }
     let labels_s = start.elapsed().as_secs_f64() / (rounds * NUM_ENVS) as f64;
     println!(

@@ -11,6 +11,17 @@ use circumspect_scene::{generate_scenes, CameraRig, Scene, SceneConfig};
 
 use crate::error::EpisodeError;
 
+/// The error of a source asked for a view the rig does not have.
+pub(crate) fn view_outside_rig(view: usize, rig: &CameraRig) -> EpisodeError {
+    EpisodeError::InvalidArgument {
+        name: "view",
+        reason: format!(
+            "view {view} is outside the rig of {} views",
+            rig.views.len()
+        ),
+    }
+}
+
 /// Scenes by index and frames of (scene, view) pairs.
 pub trait FrameSource: Send {
     /// Scenes `indices` of generator `seed` under `config`, in order.
@@ -93,13 +104,10 @@ impl FrameSource for LiveSource {
         let requests = views
             .iter()
             .map(|&(scene, view)| {
-                let pose = rig.views.get(view).ok_or(EpisodeError::InvalidArgument {
-                    name: "view",
-                    reason: format!(
-                        "view {view} is outside the rig of {} views",
-                        rig.views.len()
-                    ),
-                })?;
+                let pose = rig
+                    .views
+                    .get(view)
+                    .ok_or_else(|| view_outside_rig(view, rig))?;
                 Ok(RenderRequest {
                     scene,
                     world_from_camera: pose.world_from_camera,

@@ -82,13 +82,7 @@ impl FrameSource for DatasetSource {
         let mut frames = Frames::default();
         for &(scene, view) in views {
             if view >= rig.views.len() {
-                return Err(EpisodeError::InvalidArgument {
-                    name: "view",
-                    reason: format!(
-                        "view {view} is outside the rig of {} views",
-                        rig.views.len()
-                    ),
-                });
+                return Err(crate::frame_source::view_outside_rig(view, rig));
             }
             self.reader.append_view(scene.index, view, &mut frames)?;
         }
