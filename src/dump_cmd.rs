@@ -13,7 +13,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use circumspect_episode::dataset::{
     sha256_file, shard_file_name, sync_dir, DepthEncoding, Manifest, ShardEntry, ShardWriter,
-    FORMAT_VERSION, MANIFEST_FILE,
+    FORMAT_VERSION, MANIFEST_FILE, MAX_SCENE_INDEX,
 };
 use circumspect_render::{visible_pixels, Backend, Frames, RenderRequest, Renderer};
 use circumspect_scene::{generate_scenes, CameraRig, Scene, SceneConfig};
@@ -139,6 +139,17 @@ pub fn run(args: &DumpArgs) -> Result<()> {
     let depth = DepthEncoding::from_name(&args.depth).context("--depth")?;
     if args.shard_size == 0 {
         bail!("--shard-size must be at least 1");
+    }
+    if args.scenes == 0 {
+        bail!("--scenes must be at least 1");
+    }
+    match args.first_index.checked_add(args.scenes) {
+        Some(end) if end - 1 <= MAX_SCENE_INDEX => {}
+        _ => bail!(
+            "--first-index {} + --scenes {}: scene indices must stay below {MAX_SCENE_INDEX} (log times are u64 nanoseconds)",
+            args.first_index,
+            args.scenes
+        ),
     }
     if let Some(workers) = args.workers {
         rayon::ThreadPoolBuilder::new()

@@ -65,7 +65,7 @@ def test_an_independent_reader_decodes_every_channel_and_frames_equal_the_render
             for _schema, channel, message, decoded in reader.iter_decoded_messages():
                 topics[channel.topic] = topics.get(channel.topic, 0) + 1
                 if channel.topic in ("/camera/color", "/camera/depth"):
-                    scene_index, view = divmod(message.log_time // 1_000_000, 1000)
+                    scene_index, view = divmod(message.log_time // 1000, 1000)
                     scene = cs.generate_scene(CONFIG, seed=4, index=scene_index)
                     frames = renderer.render(scene, views=[view])
                     if channel.topic == "/camera/color":

@@ -48,10 +48,19 @@ pub const FRAME_WORLD: &str = "world";
 /// Frame id of the camera (OpenCV axes).
 pub const FRAME_CAMERA: &str = "camera";
 
-/// The log time of `(scene index, view)`, nanoseconds.
+/// Log time per view step, nanoseconds: one microsecond, so that every scene index up to
+/// [`MAX_SCENE_INDEX`] (the test split starts at 2^40) fits in u64 nanoseconds.
+const VIEW_TICK_NS: u64 = 1_000;
+/// The largest scene index a dump can hold.
+pub const MAX_SCENE_INDEX: u64 = u64::MAX / (MAX_VIEWS_PER_SCENE as u64 * VIEW_TICK_NS) - 1;
+
+/// The log time of `(scene index, view)`, nanoseconds: `(scene_index * 1000 + view) * 1000`.
+/// Callers keep `scene_index <= MAX_SCENE_INDEX` and `view < MAX_VIEWS_PER_SCENE`.
 #[must_use]
 pub fn log_time_ns(scene_index: u64, view: usize) -> u64 {
-    (scene_index * MAX_VIEWS_PER_SCENE as u64 + view as u64) * 1_000_000
+    (scene_index.min(MAX_SCENE_INDEX) * MAX_VIEWS_PER_SCENE as u64
+        + (view as u64).min(MAX_VIEWS_PER_SCENE as u64 - 1))
+        * VIEW_TICK_NS
 }
 
 /// How depth is stored.
@@ -216,7 +225,7 @@ impl ShardWriter {
             ("depth".to_string(), depth.name().to_string()),
             (
                 "log_time".to_string(),
-                "(scene_index * 1000 + view) * 1000000 ns".to_string(),
+                "(scene_index * 1000 + view) * 1000 ns".to_string(),
             ),
         ]);
         writer
