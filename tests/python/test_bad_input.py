@@ -215,3 +215,40 @@ def test_no_panic_exception_type_is_reachable() -> None:
     assert issubclass(cs.DatasetError, OSError)
     assert issubclass(cs.ConfigError, ValueError)
     assert sys.modules["circumspect.errors"] is cs.errors
+
+
+@pytest.mark.parametrize(
+    ("script", "args", "needle"),
+    [
+        ("circumspect-train", ["--preset", "huge"], "preset"),
+        ("circumspect-train", ["--num-envs", "0"], "num_envs"),
+        ("circumspect-train", ["--updates", "-1"], "updates"),
+        ("circumspect-train", ["--lr", "nan"], "learning rate"),
+        ("circumspect-train", ["--setup", "spiral"], "setup"),
+        ("circumspect-eval", ["--checkpoint", "/nonexistent/ckpt.pt"], "/nonexistent/ckpt.pt"),
+    ],
+)
+def test_training_scripts_reject_bad_arguments(tmp_path: Path, script: str, args: list[str], needle: str) -> None:
+    exe = Path(sys.executable).parent / script
+    if not exe.exists():
+        pytest.skip(f"{script} not installed (make installs python/train)")
+    out = subprocess.run(
+        [str(exe), *args, "--runs-dir" if script == "circumspect-train" else "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 2, (args, out.returncode, out.stderr[-500:])
+    assert needle in out.stderr, (args, out.stderr[-500:])
+    assert "Traceback" not in out.stderr, out.stderr[-2000:]
+
+
+def test_eval_rejects_a_garbage_checkpoint(tmp_path: Path) -> None:
+    exe = Path(sys.executable).parent / "circumspect-eval"
+    if not exe.exists():
+        pytest.skip("circumspect-eval not installed")
+    bad = tmp_path / "garbage.pt"
+    bad.write_bytes(b"garbage\n")
+    args = [str(exe), "--checkpoint", str(bad), "--out", str(tmp_path / "out")]
+    out = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "garbage.pt" in out.stderr and "Traceback" not in out.stderr, out.stderr[-1000:]

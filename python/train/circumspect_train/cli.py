@@ -73,3 +73,18 @@ def parse(cls: type[T], description: str, argv: list[str] | None = None) -> T:
         if isinstance(values[f.name], list):
             values[f.name] = tuple(values[f.name])
     return cls(**values)
+
+
+def run_cli(entry: typing.Callable[[], Any]) -> Any:
+    """Run a console entry point: bad arguments, configs, checkpoints and files end the
+    process with ``error: ...`` on stderr and exit status 2 instead of a traceback."""
+    import sys
+
+    import circumspect
+    from circumspect_train.checkpoint import CheckpointError
+
+    try:
+        return entry()
+    except (ValueError, OSError, CheckpointError, circumspect.CircumspectError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from circumspect_train.cli import parse
+from circumspect_train.cli import parse, run_cli
 from circumspect_train.evaluate import POLICIES, EvalArgs, evaluate, format_table
 from circumspect_train.train import Args, run_name, train
 
@@ -126,7 +126,7 @@ def run_demo(args: DemoArgs) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> None:
     """Console entry point ``circumspect-demo``."""
-    run_demo(parse(DemoArgs, __doc__.splitlines()[0] if __doc__ else "", argv))
+    run_cli(lambda: run_demo(parse(DemoArgs, __doc__.splitlines()[0] if __doc__ else "", argv)))
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 import circumspect as cs
 from circumspect_train import checkpoint, streams
-from circumspect_train.cli import parse
+from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import frame_tensor, make_env
 from circumspect_train.model import HeadOutputs, LstmState, SceneModel
 from circumspect_train.plots import plot_success
@@ -243,7 +243,7 @@ def evaluate(args: EvalArgs) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> None:
     """Console entry point ``circumspect-eval``."""
-    results = evaluate(parse(EvalArgs, __doc__.splitlines()[0] if __doc__ else "", argv))
+    results = run_cli(lambda: evaluate(parse(EvalArgs, __doc__.splitlines()[0] if __doc__ else "", argv)))
     print(format_table(results))
 
 

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 import circumspect as cs
 from circumspect_train import checkpoint, rl, streams
-from circumspect_train.cli import parse
+from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import frame_tensor, make_env, scene_seed
 from circumspect_train.model import ModelConfig, SceneModel, model_config
 
@@ -228,6 +228,8 @@ def train(args: Args) -> Path:
     """Run (or resume) a training run; returns its directory."""
     if args.num_envs < 2:
         raise ValueError("num_envs must be at least 2 (batchnorm over the batch of envs)")
+    if args.updates < 1:
+        raise ValueError(f"updates must be at least 1, got {args.updates}")
     ranks = init_distributed()
     device = pick_device(args.device, ranks.local_rank)
     if device.type == "cuda":
@@ -407,7 +409,7 @@ def train(args: Args) -> Path:
 
 def main(argv: list[str] | None = None) -> None:
     """Console entry point ``circumspect-train``."""
-    train(parse(Args, __doc__.splitlines()[0] if __doc__ else "", argv))
+    run_cli(lambda: train(parse(Args, __doc__.splitlines()[0] if __doc__ else "", argv)))
 
 
 if __name__ == "__main__":
