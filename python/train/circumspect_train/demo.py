@@ -33,9 +33,9 @@ class DemoArgs:
     """Scene setups, one trained model each."""
     seed: int = 1
     """Training seed (the run names carry it)."""
-    updates: int = 360
+    updates: int = 1500
     """Training updates per setup."""
-    max_minutes: float = 3.5
+    max_minutes: float = 4.5
     """Wall-clock cap of each setup's training, minutes."""
     num_envs: int = 16
     """Episodes per training batch."""
