@@ -23,12 +23,20 @@
 //! is always an error, and a matrix with no complete assignment avoiding forbidden entries is
 //! [`EpisodeError::Infeasible`].
 //!
+//! Matrices at most 32 wide (after transposing) are solved by `small`, a vectorised
+//! (AVX2, runtime-detected) fixed-width version of the same method that solves the matrices
+//! of a batch two at a time, with column reduction alone as the square start; what it
+//! declines (NaN, −inf, infeasible, no AVX2, wider) goes to the general solver here, which
+//! raises every error. Both paths are checked against brute force and against each other.
+//!
 //! This module does not build cost matrices (the success rate builds position distances)
 //! and does not solve sparse or min-cost-flow problems.
 
 use rayon::prelude::*;
 
 use crate::EpisodeError;
+
+mod small;
 
 /// Marks an unassigned row or column in the solver's index arrays.
 const NONE: usize = usize::MAX;
@@ -330,27 +338,51 @@ pub fn linear_sum_assignment_batch_with<T: CostScalar>(
                     && batch.saturating_mul(work_per_matrix) >= PARALLEL_MIN_WORK
             }
         };
+        // Matrices go in pairs (the fixed-width solver interleaves two), the last one alone
+        // when the batch is odd.
+        let solve_chunk = |solver: &mut LsapSolver,
+                           pair: usize,
+                           c: &[T],
+                           r: &mut [usize],
+                           cc: &mut [usize]|
+         -> Result<(), EpisodeError> {
+            let b = 2 * pair;
+            if c.len() == 2 * per_matrix {
+                let (c_a, c_b) = c.split_at(per_matrix);
+                let (r_a, r_b) = r.split_at_mut(k);
+                let (cc_a, cc_b) = cc.split_at_mut(k);
+                solver.solve_matrix_pair(
+                    b,
+                    [c_a, c_b],
+                    rows,
+                    cols,
+                    objective,
+                    [r_a, r_b],
+                    [cc_a, cc_b],
+                )
+            } else {
+                solver.solve_matrix(b, c, rows, cols, objective, r, cc)
+            }
+        };
         let sequential = |out_rows: &mut [usize], out_cols: &mut [usize]| {
             let mut solver = LsapSolver::new();
             costs
-                .chunks_exact(per_matrix)
-                .zip(out_rows.chunks_exact_mut(k))
-                .zip(out_cols.chunks_exact_mut(k))
+                .chunks(2 * per_matrix)
+                .zip(out_rows.chunks_mut(2 * k))
+                .zip(out_cols.chunks_mut(2 * k))
                 .enumerate()
-                .try_for_each(|(b, ((c, r), cc))| {
-                    solver.solve_matrix(b, c, rows, cols, objective, r, cc)
-                })
+                .try_for_each(|(pair, ((c, r), cc))| solve_chunk(&mut solver, pair, c, r, cc))
         };
         if parallel {
-            let grain = (TASK_WORK / work_per_matrix).max(1);
+            let grain = (TASK_WORK / (2 * work_per_matrix)).max(1);
             let outcome = costs
-                .par_chunks_exact(per_matrix)
-                .zip(out_rows.par_chunks_exact_mut(k))
-                .zip(out_cols.par_chunks_exact_mut(k))
+                .par_chunks(2 * per_matrix)
+                .zip(out_rows.par_chunks_mut(2 * k))
+                .zip(out_cols.par_chunks_mut(2 * k))
                 .enumerate()
                 .with_min_len(grain)
-                .try_for_each_init(LsapSolver::new, |solver, (b, ((c, r), cc))| {
-                    solver.solve_matrix(b, c, rows, cols, objective, r, cc)
+                .try_for_each_init(LsapSolver::new, |solver, (pair, ((c, r), cc))| {
+                    solve_chunk(solver, pair, c, r, cc)
                 });
             if outcome.is_err() {
                 // Rayon reports whichever failure it met first; redo the batch in order so
@@ -483,8 +515,64 @@ impl LsapSolver {
 
     /// Core solve. Preconditions (checked by every caller): `costs.len() == rows · cols`,
     /// both dimensions non-zero, output buffers `min(rows, cols)` long.
+    /// Matrices up to [`small::MAX_WIDTH`] wide go to the fixed-width solver; it hands back
+    /// what it cannot solve (invalid entries, infeasible), so errors always come from here.
     #[allow(clippy::too_many_arguments)] // private: matrix index plus shape plus two outputs
     fn solve_matrix<T: CostScalar>(
+        &mut self,
+        matrix: usize,
+        costs: &[T],
+        rows: usize,
+        cols: usize,
+        objective: Objective,
+        out_rows: &mut [usize],
+        out_cols: &mut [usize],
+    ) -> Result<(), EpisodeError> {
+        match small::solve(costs, rows, cols, objective, out_rows, out_cols) {
+            small::Small::Solved => Ok(()),
+            small::Small::Declined => {
+                self.solve_matrix_general(matrix, costs, rows, cols, objective, out_rows, out_cols)
+            }
+        }
+    }
+
+    /// Two same-shaped matrices (`matrix` and `matrix + 1`) solved together on the
+    /// fixed-width path; either one it declines goes to the general solver, so results and
+    /// errors are those of two [`Self::solve_matrix`] calls (the lower index's error first).
+    #[allow(clippy::too_many_arguments)] // private: matrix index plus shape plus outputs
+    fn solve_matrix_pair<T: CostScalar>(
+        &mut self,
+        matrix: usize,
+        costs: [&[T]; 2],
+        rows: usize,
+        cols: usize,
+        objective: Objective,
+        out_rows: [&mut [usize]; 2],
+        out_cols: [&mut [usize]; 2],
+    ) -> Result<(), EpisodeError> {
+        let [rows_a, rows_b] = out_rows;
+        let [cols_a, cols_b] = out_cols;
+        let outcome = small::solve_pair(
+            costs,
+            rows,
+            cols,
+            objective,
+            [&mut *rows_a, &mut *rows_b],
+            [&mut *cols_a, &mut *cols_b],
+        );
+        for ((outcome, c), (index, (r_out, c_out))) in outcome.into_iter().zip(costs).zip(
+            [(matrix, (rows_a, cols_a)), (matrix + 1, (rows_b, cols_b))],
+        ) {
+            if matches!(outcome, small::Small::Declined) {
+                self.solve_matrix_general(index, c, rows, cols, objective, r_out, c_out)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The general solver: heap scratch, any size, and every error.
+    #[allow(clippy::too_many_arguments)] // private: matrix index plus shape plus two outputs
+    fn solve_matrix_general<T: CostScalar>(
         &mut self,
         matrix: usize,
         costs: &[T],
@@ -1082,6 +1170,76 @@ mod tests {
             .collect()
     }
 
+    /// Solve on the general (heap, any-size) path, bypassing the fixed-width solver.
+    fn solve_general(
+        solver: &mut LsapSolver,
+        costs: &[f64],
+        rows: usize,
+        cols: usize,
+    ) -> Result<Assignment, EpisodeError> {
+        let k = rows.min(cols);
+        let mut a = Assignment {
+            rows: vec![0; k],
+            cols: vec![0; k],
+        };
+        solver.solve_matrix_general(
+            0,
+            costs,
+            rows,
+            cols,
+            Objective::Minimize,
+            &mut a.rows,
+            &mut a.cols,
+        )?;
+        Ok(a)
+    }
+
+    #[test]
+    fn fixed_width_and_general_paths_agree_up_to_the_widest_fixed_width() {
+        // Every fixed width (4..32 lanes) and the first general-only width, both
+        // orientations, dense, integer-tied and forbidden-entry matrices.
+        let mut rng = SplitMix64(0x5eed_0009);
+        let mut solver = LsapSolver::new();
+        let mut compared = 0;
+        for (rows, cols) in [
+            (3, 4),
+            (8, 8),
+            (10, 10),
+            (7, 12),
+            (16, 16),
+            (13, 9),
+            (24, 24),
+            (20, 31),
+            (32, 32),
+            (32, 5),
+            (33, 33),
+        ] {
+            for kind in [Kind::Uniform, Kind::SmallIntegers, Kind::Forbidden] {
+                for _ in 0..40 {
+                    let costs = random_matrix(&mut rng, kind, rows * cols);
+                    let fast = solver.solve(&costs, rows, cols, Objective::Minimize);
+                    let general = solve_general(&mut solver, &costs, rows, cols);
+                    match (fast, general) {
+                        (Ok(a), Ok(b)) => {
+                            let (ta, tb) = (
+                                checked_total(&a, &costs, rows, cols),
+                                checked_total(&b, &costs, rows, cols),
+                            );
+                            assert!(
+                                (ta - tb).abs() <= 1e-9 * (1.0 + tb.abs()),
+                                "{rows}x{cols} {kind:?}: {ta} vs {tb}"
+                            );
+                            compared += 1;
+                        }
+                        (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
+                        (a, b) => panic!("{rows}x{cols} {kind:?}: {a:?} vs {b:?}"),
+                    }
+                }
+            }
+        }
+        assert!(compared > 1000, "{compared}");
+    }
+
     #[test]
     fn matches_brute_force_on_every_shape_up_to_7x7() {
         let mut rng = SplitMix64(0x5eed_0001);
@@ -1099,24 +1257,33 @@ mod tests {
                     for _ in 0..50 {
                         let costs = random_matrix(&mut rng, kind, rows * cols);
                         let best = brute_force_min(&costs, rows, cols);
-                        let got = solver.solve(&costs, rows, cols, Objective::Minimize);
-                        if best == f64::INFINITY {
+                        // The fixed-width path (what `solve` takes here) and the general one.
+                        let fast = solver.solve(&costs, rows, cols, Objective::Minimize);
+                        let general = solve_general(&mut solver, &costs, rows, cols);
+                        for (path, got) in [("fixed-width", fast), ("general", general)] {
+                            if best == f64::INFINITY {
+                                assert!(
+                                    matches!(got, Err(EpisodeError::Infeasible { matrix: 0 })),
+                                    "{path} {rows}x{cols} {kind:?} should be infeasible: \
+                                     {costs:?} -> {got:?}"
+                                );
+                                continue;
+                            }
+                            let a = got.unwrap_or_else(|e| {
+                                panic!("{path} {rows}x{cols} {kind:?} {costs:?}: {e}");
+                            });
+                            let total = checked_total(&a, &costs, rows, cols);
                             assert!(
-                                matches!(got, Err(EpisodeError::Infeasible { matrix: 0 })),
-                                "{rows}x{cols} {kind:?} should be infeasible: {costs:?} -> {got:?}"
+                                (total - best).abs() <= 1e-9 * (1.0 + best.abs()),
+                                "{path} {rows}x{cols} {kind:?}: got {total}, optimum {best}; \
+                                 {costs:?} {a:?}"
                             );
-                            infeasible += 1;
-                            continue;
                         }
-                        let a = got.unwrap_or_else(|e| {
-                            panic!("{rows}x{cols} {kind:?} {costs:?}: {e}");
-                        });
-                        let total = checked_total(&a, &costs, rows, cols);
-                        assert!(
-                            (total - best).abs() <= 1e-9 * (1.0 + best.abs()),
-                            "{rows}x{cols} {kind:?}: got {total}, optimum {best}; {costs:?} {a:?}"
-                        );
-                        solved += 1;
+                        if best == f64::INFINITY {
+                            infeasible += 1;
+                        } else {
+                            solved += 1;
+                        }
                     }
                 }
             }
