@@ -560,9 +560,11 @@ impl LsapSolver {
             [&mut *rows_a, &mut *rows_b],
             [&mut *cols_a, &mut *cols_b],
         );
-        for ((outcome, c), (index, (r_out, c_out))) in outcome.into_iter().zip(costs).zip(
-            [(matrix, (rows_a, cols_a)), (matrix + 1, (rows_b, cols_b))],
-        ) {
+        for ((outcome, c), (index, (r_out, c_out))) in outcome
+            .into_iter()
+            .zip(costs)
+            .zip([(matrix, (rows_a, cols_a)), (matrix + 1, (rows_b, cols_b))])
+        {
             if matches!(outcome, small::Small::Declined) {
                 self.solve_matrix_general(index, c, rows, cols, objective, r_out, c_out)?;
             }
@@ -1511,6 +1513,52 @@ mod tests {
                 assert_eq!(*t, a.total_cost(m, rows, cols).unwrap());
             }
         }
+    }
+
+    #[test]
+    fn odd_batches_and_failures_in_the_second_of_a_pair() {
+        // Matrices are solved in pairs: the second of a pair and a lone last matrix must
+        // report their own index, and an odd batch must equal one-by-one solves.
+        let mut rng = SplitMix64(0x5eed_000a);
+        let (batch, rows, cols) = (7, 4, 4);
+        let mut costs: Vec<f64> = (0..batch * 16).map(|_| rng.unit()).collect();
+        let singles: Vec<Assignment> = costs
+            .chunks_exact(16)
+            .map(|m| linear_sum_assignment(m, rows, cols).unwrap())
+            .collect();
+        for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
+            let flat = linear_sum_assignment_batch_with(
+                &costs,
+                batch,
+                rows,
+                cols,
+                Objective::Minimize,
+                parallelism,
+            )
+            .unwrap();
+            assert_eq!(flat.to_assignments(), singles);
+        }
+        costs[5 * 16 + 2] = f64::NAN;
+        costs[6 * 16..6 * 16 + 4].fill(f64::INFINITY);
+        let err = linear_sum_assignment_batch(&costs, batch, rows, cols).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                EpisodeError::InvalidCost {
+                    matrix: 5,
+                    row: 0,
+                    col: 2,
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+        costs[5 * 16 + 2] = 0.5;
+        let err = linear_sum_assignment_batch(&costs, batch, rows, cols).unwrap_err();
+        assert!(
+            matches!(err, EpisodeError::Infeasible { matrix: 6 }),
+            "{err:?}"
+        );
     }
 
     #[test]

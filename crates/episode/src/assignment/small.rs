@@ -76,10 +76,11 @@ pub(super) fn solve_pair<T: CostScalar>(
 #[allow(unsafe_code)] // reason in the module doc: AVX2 behind runtime detection
 mod avx2 {
     use std::arch::x86_64::{
-        __m256d, _mm256_add_pd, _mm256_blendv_pd, _mm256_castpd256_pd128, _mm256_castsi256_pd, _mm256_andnot_pd, _mm256_setzero_pd,
-        _mm256_cmp_pd, _mm256_extractf128_pd, _mm256_loadu_pd, _mm256_min_pd, _mm256_movemask_pd,
-        _mm256_set1_epi64x, _mm256_set1_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm_cvtsd_f64,
-        _mm_min_pd, _mm_min_sd, _mm_unpackhi_pd, _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
+        __m256d, _mm256_add_pd, _mm256_andnot_pd, _mm256_blendv_pd, _mm256_castpd256_pd128,
+        _mm256_castsi256_pd, _mm256_cmp_pd, _mm256_extractf128_pd, _mm256_loadu_pd, _mm256_min_pd,
+        _mm256_movemask_pd, _mm256_set1_epi64x, _mm256_set1_pd, _mm256_setzero_pd,
+        _mm256_storeu_pd, _mm256_sub_pd, _mm_cvtsd_f64, _mm_min_pd, _mm_min_sd, _mm_unpackhi_pd,
+        _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
     };
 
     use super::{CostScalar, Objective, Small, MAX_WIDTH};
@@ -401,8 +402,10 @@ mod avx2 {
             // Maximising negates (as SciPy). Valid entries then satisfy `x > -inf` (NaN
             // and −inf do not); +inf forbids a pair.
             let negate = matches!(objective, Objective::Maximize);
-            let (neg_inf, pos_inf) =
-                (_mm256_set1_pd(f64::NEG_INFINITY), _mm256_set1_pd(f64::INFINITY));
+            let (neg_inf, pos_inf) = (
+                _mm256_set1_pd(f64::NEG_INFINITY),
+                _mm256_set1_pd(f64::INFINITY),
+            );
             let (mut valid, mut finite) = (0b1111, 0b1111);
             for row in &mut s.cost[..n_rows] {
                 for quad in quads_mut(row) {
@@ -464,7 +467,8 @@ mod avx2 {
             let (row, v) = (quads(&s.cost[i]), quads(&s.v));
             for k in 0..V {
                 let reduced = _mm256_add_pd(_mm256_sub_pd(load(&row[k]), load(&v[k])), base);
-                let blocked = load(&LANE_MASKS[((sweep.blocked_bits >> (4 * k)) & 0b1111) as usize]);
+                let blocked =
+                    load(&LANE_MASKS[((sweep.blocked_bits >> (4 * k)) & 0b1111) as usize]);
                 let better =
                     _mm256_andnot_pd(blocked, _mm256_cmp_pd::<_CMP_LT_OQ>(reduced, sweep.key[k]));
                 sweep.path[k] = _mm256_blendv_pd(sweep.path[k], row_index, better);
