@@ -228,11 +228,12 @@ pub fn run_info(args: &InfoArgs) -> Result<()> {
             ),
             format!("driver      {} {}", info.driver, info.driver_info),
             format!(
-                "draws       {}",
-                if info.merged_draws {
-                    "one per mesh per submission (clip distances)"
+                "views/pass  {}{}",
+                info.views_per_pass,
+                if info.views_per_pass > 1 {
+                    " (multiview)"
                 } else {
-                    "one per mesh per view (scissor)"
+                    ""
                 }
             ),
         ];

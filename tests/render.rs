@@ -6,7 +6,7 @@ use std::sync::{Mutex, OnceLock};
 
 use circumspect_render::{
     visible_pixels, Backend, DepthNoise, Frames, RenderError, RenderRequest, Renderer,
-    GROUND_RADIUS_M, MASK_GROUND, MASK_OCCLUDER,
+    GROUND_RADIUS_M, MASK_GROUND, MASK_OCCLUDER, MAX_OBJECTS,
 };
 use circumspect_scene::parry::query::Ray;
 use circumspect_scene::{
@@ -309,8 +309,9 @@ fn batched_render_equals_one_view_per_call() {
         })
         .collect();
     let batched = render(&rig.intrinsics, &requests);
-    // Every view is rasterised in its own pass in the same coordinates, so a view's bytes
-    // do not depend on what else is in the batch: exact equality, bit for bit.
+    // Every view is rasterised on its own layer in the same coordinates with the same
+    // arithmetic (alone or sharing a multiview pass with views of its scene), so a view's
+    // bytes do not depend on what else is in the batch: exact equality, bit for bit.
     for (v, request) in requests.iter().enumerate() {
         let single = render(&rig.intrinsics, std::slice::from_ref(request));
         let (a, b) = (batched.view(v).unwrap(), single.view(0).unwrap());
@@ -323,6 +324,53 @@ fn batched_render_equals_one_view_per_call() {
             "view {v}: depth differs from a lone render"
         );
     }
+}
+
+#[test]
+fn views_cut_by_the_image_border_batch_like_lone_views() {
+    // Close-ups cut objects at the image border (a multiview pass must not hold them: the
+    // software rasteriser loses the layer of clipped triangles), mixed in one batch with
+    // ring views of the same scene that share passes.
+    let config = config(Setup::Occluder);
+    let scene = generate_scene(&config, 9, 0).unwrap();
+    let rig = CameraRig::from_config(&config);
+    let mut poses: Vec<Mat4> = Vec::new();
+    for (i, view) in rig.views.iter().enumerate().step_by(2) {
+        poses.push(view.world_from_camera);
+        // A close-up that an object fills and overflows.
+        let object = &scene.objects[i % scene.objects.len()];
+        let centre = Vec3::from_array(object.position_world);
+        let a = i as f32 * 0.17;
+        let offset = Vec3::new(a.cos(), a.sin(), 0.8) * (0.9 * object.size_m);
+        poses.push(ViewPose::look_at(centre + offset, centre).world_from_camera);
+    }
+    let requests = requests_for(&scene, &poses);
+    let batched = render(&rig.intrinsics, &requests);
+    let (w, h) = (
+        rig.intrinsics.width as usize,
+        rig.intrinsics.height as usize,
+    );
+    let mut cut_views = 0;
+    for (v, request) in requests.iter().enumerate() {
+        let single = render(&rig.intrinsics, std::slice::from_ref(request));
+        let (a, b) = (batched.view(v).unwrap(), single.view(0).unwrap());
+        let on_border = |i: usize| i % w == 0 || i % w == w - 1 || i / w == 0 || i / w == h - 1;
+        let is_object = |m: u8| (1..=MAX_OBJECTS as u8).contains(&m);
+        cut_views += usize::from((0..w * h).any(|i| on_border(i) && is_object(a.mask[i])));
+        assert_eq!(a.mask, b.mask, "view {v}: mask differs from a lone render");
+        assert_eq!(a.rgb, b.rgb, "view {v}: colour differs from a lone render");
+        assert!(
+            a.depth_m
+                .iter()
+                .zip(b.depth_m)
+                .all(|(x, y)| x.to_bits() == y.to_bits()),
+            "view {v}: depth differs from a lone render"
+        );
+    }
+    assert!(
+        cut_views >= 10,
+        "only {cut_views} views have an object on the image border"
+    );
 }
 
 #[test]

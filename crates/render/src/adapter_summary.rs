@@ -17,13 +17,13 @@ pub struct AdapterSummary {
     pub driver_info: String,
     /// Whether this is a software (CPU) adapter.
     pub software: bool,
-    /// Whether all views of a submission are drawn with one draw per mesh (the device
-    /// supports clip distances) rather than one draw per mesh and view.
-    pub merged_draws: bool,
+    /// The most views of one scene drawn in one render pass: above 1 where the device has
+    /// multiview (each view on its own array layer), 1 otherwise.
+    pub views_per_pass: u32,
 }
 
 impl AdapterSummary {
-    pub(crate) fn from_info(info: &wgpu::AdapterInfo, merged_draws: bool) -> Self {
+    pub(crate) fn from_info(info: &wgpu::AdapterInfo, views_per_pass: u32) -> Self {
         let device_type = match info.device_type {
             wgpu::DeviceType::Cpu => "cpu",
             wgpu::DeviceType::IntegratedGpu => "integrated_gpu",
@@ -38,7 +38,7 @@ impl AdapterSummary {
             driver: info.driver.clone(),
             driver_info: info.driver_info.clone(),
             software: is_software(info),
-            merged_draws,
+            views_per_pass,
         }
     }
 }

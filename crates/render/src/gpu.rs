@@ -4,9 +4,10 @@ use crate::adapter_summary::{is_software, AdapterSummary};
 use crate::backend::Backend;
 use crate::error::RenderError;
 
-/// Set to `0` to draw each view under its own scissor even where clip distances would
-/// allow one draw per mesh for all views.
-pub const MERGED_DRAWS_ENV: &str = "CIRCUMSPECT_MERGED_DRAWS";
+/// Set to `0` to draw one view per render pass even where the device has multiview.
+pub const MULTIVIEW_ENV: &str = "CIRCUMSPECT_MULTIVIEW";
+/// The most views of one scene drawn in one (multiview) render pass.
+pub const MAX_VIEWS_PER_PASS: u32 = 8;
 
 /// A wgpu device and queue on the chosen adapter, with a summary of that adapter.
 #[derive(Debug)]
@@ -91,17 +92,23 @@ impl Gpu {
         let backend = backend.resolve_env()?;
         let adapter = choose_adapter(backend)?;
         let info = adapter.get_info();
-        let merged_draws = adapter.features().contains(wgpu::Features::CLIP_DISTANCES)
-            && std::env::var(MERGED_DRAWS_ENV).map_or(true, |v| v != "0");
-        let required_features = if merged_draws {
-            wgpu::Features::CLIP_DISTANCES
+        let limits = adapter.limits();
+        let views_per_pass = if adapter.features().contains(wgpu::Features::MULTIVIEW)
+            && std::env::var(MULTIVIEW_ENV).map_or(true, |v| v != "0")
+        {
+            limits.max_multiview_view_count.clamp(1, MAX_VIEWS_PER_PASS)
+        } else {
+            1
+        };
+        let required_features = if views_per_pass > 1 {
+            wgpu::Features::MULTIVIEW
         } else {
             wgpu::Features::empty()
         };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("circumspect-render"),
             required_features,
-            required_limits: adapter.limits(),
+            required_limits: limits,
             ..Default::default()
         }))
         .map_err(|source| RenderError::RequestDevice {
@@ -111,7 +118,7 @@ impl Gpu {
         Ok(Self {
             device,
             queue,
-            summary: AdapterSummary::from_info(&info, merged_draws),
+            summary: AdapterSummary::from_info(&info, views_per_pass),
         })
     }
 }

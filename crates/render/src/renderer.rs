@@ -46,13 +46,13 @@ impl Renderer {
         Renderer::from_gpu(Gpu::new(backend)?)
     }
 
-    /// A renderer on an existing device (created with `CLIP_DISTANCES` exactly when
-    /// `gpu.summary.merged_draws`).
+    /// A renderer on an existing device (created with `MULTIVIEW` when
+    /// `gpu.summary.views_per_pass > 1`).
     ///
     /// # Errors
     /// `Device` when the device rejects the pipeline.
     pub fn from_gpu(gpu: Gpu) -> Result<Renderer, RenderError> {
-        let drawer = SceneDrawer::new(&gpu.device, gpu.summary.merged_draws)?;
+        let drawer = SceneDrawer::new(&gpu.device, gpu.summary.views_per_pass)?;
         Ok(Renderer { gpu, drawer })
     }
 

@@ -1,8 +1,18 @@
-//! `SceneDrawer`: the pipeline, meshes and reusable buffers, and the drawing of a batch of
-//! views into a tiled atlas with one submission and one readback.
+//! `SceneDrawer`: the pipelines, meshes and reusable buffers, and the drawing of a batch of
+//! views with one submission and one readback.
+//!
+//! Every view is rasterised on its own array layer of the colour target, in the same pixel
+//! coordinates and with the same arithmetic whatever else the batch holds, so its bytes
+//! do not depend on its batch-mates (a dataset dump and a live env render the same view
+//! identically). Views of the same scene share a render pass where the device has
+//! multiview (up to `views_per_pass` of them, one layer each): a software rasteriser then
+//! sets up one job for several views instead of one per view. Passes are recorded before
+//! the chunk's one copy into the readback buffer.
 //!
 //! It takes `&wgpu::Device, &wgpu::Queue` for everything, so any device can be injected.
 
+use std::collections::HashMap;
+use std::num::NonZeroU32;
 use std::ops::Range;
 use std::sync::mpsc;
 
@@ -13,6 +23,7 @@ use wgpu::util::DeviceExt;
 
 use crate::error::RenderError;
 use crate::frames::{Frames, MASK_GROUND, MASK_OCCLUDER, MAX_OBJECTS};
+use crate::gpu::MAX_VIEWS_PER_PASS;
 use crate::mesh::{Mesh, Vertex};
 use crate::render_request::RenderRequest;
 
@@ -25,25 +36,35 @@ pub const SKY_RGB: [u8; 3] = [170, 190, 215];
 /// Direction towards the (directional) light, world frame, before normalisation.
 pub const LIGHT_TOWARDS_WORLD: [f32; 3] = [0.4, 0.25, 1.0];
 
-/// Mesh kinds: the six shapes in catalog order, then the occluder, then the ground, which
-/// is drawn last so that the depth test rejects most of it early.
-const KINDS: usize = 8;
+/// Mesh kinds: the six shapes in catalog order, then the occluder. The ground is drawn
+/// after them (so that the depth test rejects most of it early), per view, as the part of
+/// its disk inside that view's frustum.
+const KINDS: usize = 7;
 const KIND_OCCLUDER: usize = 6;
-const KIND_GROUND: usize = 7;
-/// Bytes per atlas texel: depth bits + packed colour and mask.
+/// `InstanceRaw::only_view` of an instance drawn in every view of its pass.
+const ALL_VIEWS: u32 = u32::MAX;
+/// How far inside the image border the ground is cut, pixels (pixel centres lie 0.5 px
+/// inside, so every pixel the disk covers is still covered).
+const GROUND_INSET_PX: f32 = 0.25;
+/// Bytes per target texel: depth bits + packed colour and mask.
 const TEXEL_BYTES: u32 = 8;
+/// The most colour-target bytes kept for one chunk of views (a batch larger than this is
+/// drawn as several chunks, each followed by its copy, in the same submission).
+const MAX_CHUNK_BYTES: u64 = 64 << 20;
+/// Bytes of one pass's `PassViews` uniform (`MAX_VIEWS_PER_PASS` matrices).
+const PASS_VIEWS_BYTES: u64 = 64 * MAX_VIEWS_PER_PASS as u64;
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable)]
 struct InstanceRaw {
-    /// Rows of `clip_from_object` (the atlas projection of the instance's view).
-    clip_rows: [[f32; 4]; 4],
-    /// The view's tile in normalised device coordinates: x0, x1, y0, y1.
-    tile_ndc: [f32; 4],
+    /// The first three rows of `world_from_object`.
+    world_rows: [[f32; 4]; 3],
     /// Direction towards the light, object frame.
     light_obj: [f32; 3],
     /// Albedo r | g << 8 | b << 16 | mask << 24.
     colour: u32,
+    /// The view of the pass this instance is drawn in, or `ALL_VIEWS`.
+    only_view: u32,
 }
 
 #[derive(Debug, Clone)]
@@ -52,92 +73,95 @@ struct MeshRange {
     base_vertex: i32,
 }
 
-/// How a batch of views is laid out: `cols × rows` tiles of `width × height` per chunk,
-/// chunks rendered one after another into the same atlas within one submission.
+/// How the views of a batch lie in the readback buffer: one `width × height` image per
+/// layer, rows padded to the copy alignment, layers one after another.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Layout {
     width: u32,
     height: u32,
-    cols: u32,
-    rows: u32,
-    chunks: u32,
     bytes_per_row: u32,
 }
 
 impl Layout {
-    /// One view per chunk (render pass): every view is rasterised in the same pixel
-    /// coordinates whatever else the batch holds, so its bytes do not depend on its
-    /// batch-mates (a dataset dump and a live env render the same view identically).
-    fn new(n_views: usize, width: u32, height: u32) -> Layout {
+    fn new(width: u32, height: u32) -> Layout {
         let bytes_per_row =
             (width * TEXEL_BYTES).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
         Layout {
             width,
             height,
-            cols: 1,
-            rows: 1,
-            chunks: n_views as u32,
             bytes_per_row,
         }
     }
 
-    fn atlas_size(&self) -> (u32, u32) {
-        (self.cols * self.width, self.rows * self.height)
-    }
-
-    fn views_per_chunk(&self) -> usize {
-        (self.cols * self.rows) as usize
-    }
-
-    fn chunk_bytes(&self) -> u64 {
-        u64::from(self.bytes_per_row) * u64::from(self.rows * self.height)
-    }
-
-    /// (chunk, tile column, tile row) of view `v`.
-    fn tile(&self, v: usize) -> (usize, u32, u32) {
-        let per_chunk = self.views_per_chunk();
-        let t = (v % per_chunk) as u32;
-        (v / per_chunk, t % self.cols, t / self.cols)
+    fn view_bytes(&self) -> u64 {
+        u64::from(self.bytes_per_row) * u64::from(self.height)
     }
 }
 
+/// One render pass: `views` views of one scene, on layers `first_layer..` of the chunk,
+/// drawn with `instances` (per kind) and then each view's own ground (vertices of
+/// `ground_vertices`, one instance).
+#[derive(Debug, Clone)]
+struct Pass {
+    first_layer: u32,
+    views: u32,
+    instances: [Range<u32>; KINDS],
+    ground: Vec<(Range<u32>, u32)>,
+}
+
+/// The render targets: a colour texture with one array layer per view of a chunk, and a
+/// depth buffer with one layer per view of a pass, cleared by every pass.
 #[derive(Debug)]
-struct Atlas {
-    texture: wgpu::Texture,
-    view: wgpu::TextureView,
-    depth_view: wgpu::TextureView,
+struct Targets {
+    /// One texture of `layers` layers with multiview, else `layers` textures of one.
+    colour: Vec<wgpu::Texture>,
+    layers: u32,
+    /// Colour attachments by (first layer, layer count).
+    colour_views: HashMap<(u32, u32), wgpu::TextureView>,
+    /// Depth attachments by layer count - 1.
+    depth_views: Vec<wgpu::TextureView>,
     width: u32,
     height: u32,
+}
+
+/// The per-pass view matrices and their bind group.
+#[derive(Debug)]
+struct PassUniforms {
+    buffer: wgpu::Buffer,
+    bind_group: wgpu::BindGroup,
 }
 
 /// Everything created once per device and reused by every render call.
 #[derive(Debug)]
 pub struct SceneDrawer {
-    pipeline: wgpu::RenderPipeline,
-    merged_draws: bool,
+    module: wgpu::ShaderModule,
+    pipeline_layout: wgpu::PipelineLayout,
+    bind_group_layout: wgpu::BindGroupLayout,
+    /// Pipelines by views per pass - 1 (multiview masks must match the pass's).
+    pipelines: Vec<Option<wgpu::RenderPipeline>>,
+    multiview: bool,
+    views_per_pass: u32,
     vertex_buffer: wgpu::Buffer,
     index_buffer: wgpu::Buffer,
     meshes: Vec<MeshRange>,
     instance_buffer: Option<wgpu::Buffer>,
-    atlas: Option<Atlas>,
+    uniforms: Option<PassUniforms>,
+    targets: Option<Targets>,
     staging: Option<wgpu::Buffer>,
     instances: Vec<InstanceRaw>,
+    ground_buffer: Option<wgpu::Buffer>,
+    ground_vertices: Vec<Vertex>,
+    pass_views: Vec<u8>,
+    /// Radius of each unit-size mesh about its origin.
+    unit_radius: [f32; KINDS],
+    uniform_stride: u64,
     max_texture_dim: u32,
+    max_layers: u32,
     max_buffer_size: u64,
 }
 
 fn packed_colour(rgb: [u8; 3], mask: u8) -> u32 {
     u32::from(rgb[0]) | u32::from(rgb[1]) << 8 | u32::from(rgb[2]) << 16 | u32::from(mask) << 24
-}
-
-fn rows_of(m: Mat4) -> [[f32; 4]; 4] {
-    let t = m.transpose();
-    [
-        t.x_axis.to_array(),
-        t.y_axis.to_array(),
-        t.z_axis.to_array(),
-        t.w_axis.to_array(),
-    ]
 }
 
 fn create_buffer_init(
@@ -272,63 +296,54 @@ fn camera_from_world(request: usize, world_from_camera: Mat4) -> Result<Mat4, Re
     Ok(world_from_camera.inverse())
 }
 
-/// The projection of K into tile `(tx, ty)` of an `atlas_w × atlas_h` atlas: camera-frame
-/// point → clip coordinates, with `w` = camera z and the pixel grid of K exactly (pixel
-/// `(i, j)` of the tile covers `[i, i+1) × [j, j+1)` in K's image coordinates).
-fn clip_from_camera(k: &Intrinsics, tx: u32, ty: u32, atlas_w: u32, atlas_h: u32) -> Mat4 {
-    let (aw, ah) = (atlas_w as f32, atlas_h as f32);
-    let ox = k.cx + (tx * k.width) as f32;
-    let oy = k.cy + (ty * k.height) as f32;
+/// The projection of K: camera-frame point → clip coordinates, with `w` = camera z and the
+/// pixel grid of K exactly (pixel `(i, j)` covers `[i, i+1) × [j, j+1)` in K's image
+/// coordinates).
+fn clip_from_camera(k: &Intrinsics) -> Mat4 {
+    let (w, h) = (k.width as f32, k.height as f32);
     let a = FAR_M / (FAR_M - NEAR_M);
     let b = -FAR_M * NEAR_M / (FAR_M - NEAR_M);
     Mat4::from_cols_array_2d(&[
-        [2.0 * k.fx / aw, 0.0, 2.0 * ox / aw - 1.0, 0.0],
-        [0.0, -2.0 * k.fy / ah, 1.0 - 2.0 * oy / ah, 0.0],
+        [2.0 * k.fx / w, 0.0, 2.0 * k.cx / w - 1.0, 0.0],
+        [0.0, -2.0 * k.fy / h, 1.0 - 2.0 * k.cy / h, 0.0],
         [0.0, 0.0, a, b],
         [0.0, 0.0, 1.0, 0.0],
     ])
     .transpose()
 }
 
-/// The one render pipeline: instanced meshes, back faces culled, depth test, one
-/// `Rg32Uint` target; with `merged_draws`, instances are clipped to their view's tile.
-fn create_pipeline(device: &wgpu::Device, merged_draws: bool) -> wgpu::RenderPipeline {
-    let template = include_str!("shader.wgsl");
-    let source = if merged_draws {
-        format!(
-            "enable clip_distances;\n{}",
-            template
-                .replace("CLIP_FIELD", "@builtin(clip_distances) clip_distances: array<f32, 4>,")
-                .replace(
-                    "CLIP_ASSIGN",
-                    "out.clip_distances = array<f32, 4>(clip.x - tile_ndc.x * clip.w, tile_ndc.y * clip.w - clip.x, \
-                     clip.y - tile_ndc.z * clip.w, tile_ndc.w * clip.w - clip.y);",
-                )
-        )
+/// The shader, for multiview passes or for one view per pass.
+fn shader_source(multiview: bool) -> String {
+    let (param, index) = if multiview {
+        ("@builtin(view_index) view_index: u32,", "view_index")
     } else {
-        template
-            .replace("CLIP_FIELD", "")
-            .replace("CLIP_ASSIGN", "")
+        ("", "0u")
     };
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some("circumspect scene shader"),
-        source: wgpu::ShaderSource::Wgsl(source.into()),
-    });
-    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some("circumspect scene layout"),
-        bind_group_layouts: &[],
-        immediate_size: 0,
-    });
+    include_str!("shader.wgsl")
+        .replace("MAX_VIEWS", &MAX_VIEWS_PER_PASS.to_string())
+        .replace("VIEW_INDEX_PARAM", param)
+        .replace("VIEW_INDEX", index)
+}
+
+/// The render pipeline for passes of `views` views (`multiview_mask` of that many bits, or
+/// none without multiview): instanced meshes, back faces culled, depth test, one
+/// `Rg32Uint` target.
+fn create_pipeline(
+    device: &wgpu::Device,
+    module: &wgpu::ShaderModule,
+    layout: &wgpu::PipelineLayout,
+    multiview_mask: Option<NonZeroU32>,
+) -> wgpu::RenderPipeline {
     let vertex_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
     let instance_attributes = wgpu::vertex_attr_array![
-        2 => Float32x4, 3 => Float32x4, 4 => Float32x4, 5 => Float32x4,
-        6 => Float32x4, 7 => Float32x3, 8 => Uint32
+        2 => Float32x4, 3 => Float32x4, 4 => Float32x4, 5 => Float32x3, 6 => Uint32,
+        7 => Uint32
     ];
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some("circumspect scene pipeline"),
-        layout: Some(&layout),
+        layout: Some(layout),
         vertex: wgpu::VertexState {
-            module: &module,
+            module,
             entry_point: Some("vs_main"),
             compilation_options: wgpu::PipelineCompilationOptions::default(),
             buffers: &[
@@ -359,7 +374,7 @@ fn create_pipeline(device: &wgpu::Device, merged_draws: bool) -> wgpu::RenderPip
         }),
         multisample: wgpu::MultisampleState::default(),
         fragment: Some(wgpu::FragmentState {
-            module: &module,
+            module,
             entry_point: Some("fs_main"),
             compilation_options: wgpu::PipelineCompilationOptions::default(),
             targets: &[Some(wgpu::ColorTargetState {
@@ -368,24 +383,230 @@ fn create_pipeline(device: &wgpu::Device, merged_draws: bool) -> wgpu::RenderPip
                 write_mask: wgpu::ColorWrites::ALL,
             })],
         }),
-        multiview_mask: None,
+        multiview_mask,
         cache: None,
     })
 }
 
+/// Which views go where: `order[layer]` is the request drawn on `layer` (requests grouped
+/// by scene), and each chunk of `chunk_layers` layers has its passes.
+#[derive(Debug, Default)]
+struct Plan {
+    order: Vec<usize>,
+    chunk_layers: u32,
+    chunks: Vec<Vec<Pass>>,
+}
+
+/// The instance of a mesh placed by `world_from_mesh`.
+fn instance(world_from_mesh: Mat4, light_obj: Vec3, colour: u32, only_view: u32) -> InstanceRaw {
+    let t = world_from_mesh.transpose();
+    InstanceRaw {
+        world_rows: [
+            t.x_axis.to_array(),
+            t.y_axis.to_array(),
+            t.z_axis.to_array(),
+        ],
+        light_obj: light_obj.to_array(),
+        colour,
+        only_view,
+    }
+}
+
+/// `world_from_mesh` of each object and the occluder of `scene`, with its kind and the
+/// radius of a sphere about its origin that holds it.
+fn placements(scene: &Scene, unit_radius: &[f32; KINDS]) -> Vec<(usize, Mat4, f32)> {
+    let mut out: Vec<(usize, Mat4, f32)> = scene
+        .objects
+        .iter()
+        .map(|o| {
+            let kind = o.shape.index();
+            let world_from_mesh = Mat4::from_scale_rotation_translation(
+                Vec3::splat(o.size_m),
+                Quat::from_array(o.rotation).normalize(),
+                Vec3::from_array(o.position_world),
+            );
+            (kind, world_from_mesh, unit_radius[kind] * o.size_m)
+        })
+        .collect();
+    if let Some(occ) = &scene.occluder {
+        let scale = Vec3::from_array(occ.half_extents_m) * 2.0;
+        let world_from_mesh = Mat4::from_scale_rotation_translation(
+            scale,
+            Quat::IDENTITY,
+            Vec3::from_array(occ.position_world),
+        );
+        out.push((KIND_OCCLUDER, world_from_mesh, 0.5 * scale.length()));
+    }
+    out
+}
+
+/// Append the instances of `scene` (objects and occluder, drawn in every view of a pass)
+/// to `out`, kind by kind, and return each kind's range.
+fn push_scene_instances(scene: &Scene, out: &mut Vec<InstanceRaw>) -> [Range<u32>; KINDS] {
+    let light_world = Vec3::from_array(LIGHT_TOWARDS_WORLD).normalize();
+    std::array::from_fn(|kind| {
+        let start = out.len() as u32;
+        if kind == KIND_OCCLUDER {
+            if let Some(occ) = &scene.occluder {
+                let scale = Vec3::from_array(occ.half_extents_m) * 2.0;
+                let world_from_mesh = Mat4::from_scale_rotation_translation(
+                    scale,
+                    Quat::IDENTITY,
+                    Vec3::from_array(occ.position_world),
+                );
+                out.push(instance(
+                    world_from_mesh,
+                    light_world,
+                    packed_colour(Colour::OCCLUDER_RGB, MASK_OCCLUDER),
+                    ALL_VIEWS,
+                ));
+            }
+        } else {
+            for o in scene.objects.iter().filter(|o| o.shape.index() == kind) {
+                let rotation = Quat::from_array(o.rotation).normalize();
+                let world_from_mesh = Mat4::from_scale_rotation_translation(
+                    Vec3::splat(o.size_m),
+                    rotation,
+                    Vec3::from_array(o.position_world),
+                );
+                out.push(instance(
+                    world_from_mesh,
+                    rotation.inverse() * light_world,
+                    packed_colour(o.colour.rgb(), (o.id + 1) as u8),
+                    ALL_VIEWS,
+                ));
+            }
+        }
+        start..out.len() as u32
+    })
+}
+
+/// The frustum of K as planes `(n, d)` in the camera frame, inside where `n·p + d >= 0`,
+/// `inset_px` inside the image border and in front of twice the near plane.
+fn frustum_planes(k: &Intrinsics, inset_px: f32) -> [(Vec3, f32); 5] {
+    let (w, h) = (k.width as f32, k.height as f32);
+    let e = inset_px;
+    [
+        (Vec3::new(0.0, 0.0, 1.0), -2.0 * NEAR_M),
+        (Vec3::new(k.fx, 0.0, k.cx - e), 0.0),
+        (Vec3::new(-k.fx, 0.0, w - e - k.cx), 0.0),
+        (Vec3::new(0.0, k.fy, k.cy - e), 0.0),
+        (Vec3::new(0.0, -k.fy, h - e - k.cy), 0.0),
+    ]
+}
+
+/// Whether every object and the occluder lie inside the view's clip volume, so that the
+/// rasteriser clips none of their triangles. Multiview passes hold only such views: a
+/// software rasteriser (Mesa 22's llvmpipe) loses the layer of the vertices that clipping
+/// makes, which would put those pieces on another view's layer.
+fn nothing_clipped(
+    camera_from_world: Mat4,
+    planes: &[(Vec3, f32); 5],
+    placed: &[(usize, Mat4, f32)],
+) -> bool {
+    placed.iter().all(|&(_, world_from_mesh, radius)| {
+        let centre = camera_from_world.transform_point3(world_from_mesh.w_axis.truncate());
+        centre.z + radius < 0.5 * FAR_M
+            && planes
+                .iter()
+                .all(|&(n, d)| (n.dot(centre) + d) / n.length() > radius * 1.01 + 1e-4)
+    })
+}
+
+/// The ground disk's part inside the view's frustum (cut `GROUND_INSET_PX` inside the
+/// image border and in front of the near plane, so the rasteriser clips none of it), as
+/// a triangle fan appended to `out` in the world frame.
+fn push_ground(
+    camera_from_world: Mat4,
+    planes: &[(Vec3, f32); 5],
+    out: &mut Vec<Vertex>,
+) -> Range<u32> {
+    let start = out.len() as u32;
+    let world_from_camera = camera_from_world.inverse();
+    let mut polygon: Vec<Vec3> = Mesh::ground()
+        .vertices
+        .iter()
+        .map(|v| camera_from_world.transform_point3(Vec3::from_array(v.position)))
+        .collect();
+    for &(n, d) in planes {
+        let mut cut = Vec::with_capacity(polygon.len() + 1);
+        for (i, &a) in polygon.iter().enumerate() {
+            let b = polygon[(i + 1) % polygon.len()];
+            let (da, db) = (n.dot(a) + d, n.dot(b) + d);
+            if da >= 0.0 {
+                cut.push(a);
+            }
+            if (da >= 0.0) != (db >= 0.0) {
+                cut.push(a + (b - a) * (da / (da - db)));
+            }
+        }
+        polygon = cut;
+        if polygon.len() < 3 {
+            return start..start;
+        }
+    }
+    let world: Vec<[f32; 3]> = polygon
+        .iter()
+        .map(|&p| {
+            let mut p = world_from_camera.transform_point3(p);
+            p.z = 0.0;
+            p.to_array()
+        })
+        .collect();
+    let vertex = |position: [f32; 3]| Vertex {
+        position,
+        normal: [0.0, 0.0, 1.0],
+    };
+    for i in 1..world.len() - 1 {
+        out.extend([vertex(world[0]), vertex(world[i]), vertex(world[i + 1])]);
+    }
+    start..out.len() as u32
+}
+
 impl SceneDrawer {
-    /// Compile the pipeline and upload the meshes. `merged_draws` needs a device created
-    /// with `Features::CLIP_DISTANCES`.
+    /// Compile the shader and upload the meshes; passes hold up to `views_per_pass` views
+    /// (clamped to `1..=MAX_VIEWS_PER_PASS`; above 1 needs a device created with
+    /// `Features::MULTIVIEW` and a `max_multiview_view_count` at least as large).
     ///
     /// # Errors
     /// `Device` when the device rejects the shader or pipeline.
-    pub fn new(device: &wgpu::Device, merged_draws: bool) -> Result<SceneDrawer, RenderError> {
+    pub fn new(device: &wgpu::Device, views_per_pass: u32) -> Result<SceneDrawer, RenderError> {
+        let views_per_pass = views_per_pass.clamp(1, MAX_VIEWS_PER_PASS);
+        let multiview = views_per_pass > 1;
         let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let pipeline = create_pipeline(device, merged_draws);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("circumspect scene shader"),
+            source: wgpu::ShaderSource::Wgsl(shader_source(multiview).into()),
+        });
+        let bind_group_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("circumspect pass views"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::VERTEX,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: true,
+                    min_binding_size: wgpu::BufferSize::new(PASS_VIEWS_BYTES),
+                },
+                count: None,
+            }],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("circumspect scene layout"),
+            bind_group_layouts: &[Some(&bind_group_layout)],
+            immediate_size: 0,
+        });
 
         let mut meshes_cpu: Vec<Mesh> = Shape::ALL.iter().map(|&s| Mesh::of_shape(s)).collect();
         meshes_cpu.push(Mesh::cuboid(Vec3::splat(0.5)));
-        meshes_cpu.push(Mesh::ground());
+        let mut unit_radius = [0.0; KINDS];
+        for (radius, mesh) in unit_radius.iter_mut().zip(&meshes_cpu) {
+            *radius = mesh
+                .vertices
+                .iter()
+                .map(|v| Vec3::from_array(v.position).length())
+                .fold(0.0, f32::max);
+        }
         let mut vertices: Vec<Vertex> = Vec::new();
         let mut indices: Vec<u16> = Vec::new();
         let mut meshes = Vec::with_capacity(KINDS);
@@ -410,176 +631,305 @@ impl SceneDrawer {
             wgpu::BufferUsages::INDEX,
             bytemuck::cast_slice(&indices),
         );
+        let limits = device.limits();
+        let mut drawer = SceneDrawer {
+            module,
+            pipeline_layout,
+            bind_group_layout,
+            pipelines: (0..views_per_pass).map(|_| None).collect(),
+            multiview,
+            views_per_pass,
+            vertex_buffer,
+            index_buffer,
+            meshes,
+            instance_buffer: None,
+            uniforms: None,
+            targets: None,
+            staging: None,
+            instances: Vec::new(),
+            ground_buffer: None,
+            ground_vertices: Vec::new(),
+            pass_views: Vec::new(),
+            unit_radius,
+            uniform_stride: PASS_VIEWS_BYTES
+                .next_multiple_of(u64::from(limits.min_uniform_buffer_offset_alignment.max(1))),
+            max_texture_dim: limits.max_texture_dimension_2d,
+            max_layers: limits.max_texture_array_layers.max(1),
+            max_buffer_size: limits.max_buffer_size,
+        };
+        // The one-view pipeline (every lone render) and the fullest one, so that a device
+        // that rejects them says so here.
+        drawer.ensure_pipeline(device, 1);
+        drawer.ensure_pipeline(device, views_per_pass);
         if let Some(error) = pollster::block_on(validation.pop()) {
             return Err(RenderError::Device {
                 operation: "creating the scene pipeline",
                 message: error.to_string(),
             });
         }
-        let limits = device.limits();
-        Ok(SceneDrawer {
-            pipeline,
-            merged_draws,
-            vertex_buffer,
-            index_buffer,
-            meshes,
-            instance_buffer: None,
-            atlas: None,
-            staging: None,
-            instances: Vec::new(),
-            max_texture_dim: limits.max_texture_dimension_2d,
-            max_buffer_size: limits.max_buffer_size,
-        })
+        Ok(drawer)
     }
 
-    /// Fill `self.instances` for every request in layout order (chunk, kind, view) and
-    /// return each view's instance range per kind.
-    fn build_instances(
+    fn multiview_mask(&self, views: u32) -> Option<NonZeroU32> {
+        if self.multiview {
+            NonZeroU32::new((1 << views) - 1)
+        } else {
+            None
+        }
+    }
+
+    fn ensure_pipeline(&mut self, device: &wgpu::Device, views: u32) {
+        let mask = self.multiview_mask(views);
+        if let Some(slot @ None) = self.pipelines.get_mut(views as usize - 1) {
+            *slot = Some(create_pipeline(
+                device,
+                &self.module,
+                &self.pipeline_layout,
+                mask,
+            ));
+        }
+    }
+
+    /// Layers per chunk for `n_views` views.
+    fn chunk_layers(&self, n_views: usize, layout: &Layout) -> u32 {
+        let by_bytes = (MAX_CHUNK_BYTES / layout.view_bytes()).max(1);
+        let by_bytes = u32::try_from(by_bytes).unwrap_or(u32::MAX);
+        let n_views = u32::try_from(n_views).unwrap_or(u32::MAX);
+        n_views
+            .min(self.max_layers)
+            .min(by_bytes)
+            .max(self.views_per_pass.min(n_views))
+            .max(1)
+    }
+
+    /// Check every request, group the views by scene into passes, and fill
+    /// `self.instances` (per pass, kind by kind) and `self.pass_views` (per pass, one
+    /// `clip_from_world` per view, `uniform_stride` apart).
+    fn plan(
         &mut self,
         k: &Intrinsics,
         requests: &[RenderRequest<'_>],
         layout: &Layout,
-    ) -> Result<Vec<[Range<u32>; KINDS]>, RenderError> {
-        let (atlas_w, atlas_h) = layout.atlas_size();
-        let light_world = Vec3::from_array(LIGHT_TOWARDS_WORLD).normalize();
-        let mut clip_from_world = Vec::with_capacity(requests.len());
-        let mut tiles = Vec::with_capacity(requests.len());
+    ) -> Result<Plan, RenderError> {
+        let clip_from_camera = clip_from_camera(k);
+        let clip_planes = frustum_planes(k, 0.0);
+        let ground_planes = frustum_planes(k, GROUND_INSET_PX);
+        let mut camera_from_world_of = Vec::with_capacity(requests.len());
+        let mut shareable = Vec::with_capacity(requests.len());
         for (r, request) in requests.iter().enumerate() {
             validate_scene(r, request.scene)?;
             let camera_from_world = camera_from_world(r, request.world_from_camera)?;
-            let (_, tx, ty) = layout.tile(r);
-            clip_from_world.push(clip_from_camera(k, tx, ty, atlas_w, atlas_h) * camera_from_world);
-            let (aw, ah) = (atlas_w as f32, atlas_h as f32);
-            let x0 = 2.0 * (tx * k.width) as f32 / aw - 1.0;
-            let x1 = 2.0 * ((tx + 1) * k.width) as f32 / aw - 1.0;
-            let y1 = 1.0 - 2.0 * (ty * k.height) as f32 / ah;
-            let y0 = 1.0 - 2.0 * ((ty + 1) * k.height) as f32 / ah;
-            tiles.push([x0, x1, y0, y1]);
+            shareable.push(
+                self.multiview
+                    && nothing_clipped(
+                        camera_from_world,
+                        &clip_planes,
+                        &placements(request.scene, &self.unit_radius),
+                    ),
+            );
+            camera_from_world_of.push(camera_from_world);
         }
-        let empty = || std::array::from_fn::<Range<u32>, KINDS, _>(|_| 0..0);
-        let mut ranges: Vec<[Range<u32>; KINDS]> = (0..requests.len()).map(|_| empty()).collect();
+        let scene_key = |r: usize| std::ptr::from_ref(requests[r].scene).addr();
+        let mut order: Vec<usize> = (0..requests.len()).collect();
+        order.sort_by_key(|&r| (scene_key(r), !shareable[r]));
+        let chunk_layers = self.chunk_layers(requests.len(), layout);
         self.instances.clear();
-        let per_chunk = layout.views_per_chunk();
-        for chunk_start in (0..requests.len()).step_by(per_chunk) {
-            let chunk = chunk_start..(chunk_start + per_chunk).min(requests.len());
-            // `kind` both indexes the ranges and selects what to draw.
-            #[allow(clippy::needless_range_loop)]
-            for kind in 0..KINDS {
-                for v in chunk.clone() {
-                    let start = self.instances.len() as u32;
-                    let scene = requests[v].scene;
-                    let mut push = |world_from_mesh: Mat4, light_obj: Vec3, colour: u32| {
-                        self.instances.push(InstanceRaw {
-                            clip_rows: rows_of(clip_from_world[v] * world_from_mesh),
-                            tile_ndc: tiles[v],
-                            light_obj: light_obj.to_array(),
-                            colour,
-                        });
-                    };
-                    match kind {
-                        KIND_GROUND => push(
-                            Mat4::IDENTITY,
-                            light_world,
-                            packed_colour(Colour::GROUND_RGB, MASK_GROUND),
-                        ),
-                        KIND_OCCLUDER => {
-                            if let Some(occ) = &scene.occluder {
-                                let scale = Vec3::from_array(occ.half_extents_m) * 2.0;
-                                let world_from_mesh = Mat4::from_scale_rotation_translation(
-                                    scale,
-                                    Quat::IDENTITY,
-                                    Vec3::from_array(occ.position_world),
-                                );
-                                push(
-                                    world_from_mesh,
-                                    light_world,
-                                    packed_colour(Colour::OCCLUDER_RGB, MASK_OCCLUDER),
-                                );
-                            }
-                        }
-                        _ => {
-                            for o in scene.objects.iter().filter(|o| o.shape.index() == kind) {
-                                let rotation = Quat::from_array(o.rotation).normalize();
-                                let world_from_mesh = Mat4::from_scale_rotation_translation(
-                                    Vec3::splat(o.size_m),
-                                    rotation,
-                                    Vec3::from_array(o.position_world),
-                                );
-                                push(
-                                    world_from_mesh,
-                                    rotation.inverse() * light_world,
-                                    packed_colour(o.colour.rgb(), (o.id + 1) as u8),
-                                );
-                            }
-                        }
+        self.ground_vertices.clear();
+        self.pass_views.clear();
+        let stride = self.uniform_stride as usize;
+        let light_world = Vec3::from_array(LIGHT_TOWARDS_WORLD).normalize();
+        let ground_colour = packed_colour(Colour::GROUND_RGB, MASK_GROUND);
+        let mut chunks = Vec::new();
+        for chunk in order.chunks(chunk_layers as usize) {
+            let mut passes = Vec::new();
+            let mut first = 0;
+            while first < chunk.len() {
+                let key = scene_key(chunk[first]);
+                let mut end = first + 1;
+                if shareable[chunk[first]] {
+                    while end < chunk.len()
+                        && end - first < self.views_per_pass as usize
+                        && scene_key(chunk[end]) == key
+                        && shareable[chunk[end]]
+                    {
+                        end += 1;
                     }
-                    ranges[v][kind] = start..self.instances.len() as u32;
                 }
+                let instances =
+                    push_scene_instances(requests[chunk[first]].scene, &mut self.instances);
+                let base = self.pass_views.len();
+                self.pass_views.resize(base + stride, 0);
+                let mut ground = Vec::with_capacity(end - first);
+                for (slot, &r) in chunk[first..end].iter().enumerate() {
+                    let clip_from_world = clip_from_camera * camera_from_world_of[r];
+                    let at = base + 64 * slot;
+                    self.pass_views[at..at + 64]
+                        .copy_from_slice(bytemuck::bytes_of(&clip_from_world.to_cols_array()));
+                    let vertices = push_ground(
+                        camera_from_world_of[r],
+                        &ground_planes,
+                        &mut self.ground_vertices,
+                    );
+                    ground.push((vertices, self.instances.len() as u32));
+                    self.instances.push(instance(
+                        Mat4::IDENTITY,
+                        light_world,
+                        ground_colour,
+                        slot as u32,
+                    ));
+                }
+                passes.push(Pass {
+                    first_layer: first as u32,
+                    views: (end - first) as u32,
+                    instances,
+                    ground,
+                });
+                first = end;
+            }
+            chunks.push(passes);
+        }
+        Ok(Plan {
+            order,
+            chunk_layers,
+            chunks,
+        })
+    }
+
+    /// Colour layers for at least `layers` views of `width × height`, the depth layers, and
+    /// the attachment views that `plan` needs.
+    fn ensure_targets(&mut self, device: &wgpu::Device, width: u32, height: u32, plan: &Plan) {
+        let fits = self.targets.as_ref().is_some_and(|t| {
+            t.width == width && t.height == height && t.layers >= plan.chunk_layers
+        });
+        if !fits {
+            let layers = plan.chunk_layers;
+            let texture = |label, format, usage, layers| {
+                device.create_texture(&wgpu::TextureDescriptor {
+                    label: Some(label),
+                    size: wgpu::Extent3d {
+                        width,
+                        height,
+                        depth_or_array_layers: layers,
+                    },
+                    mip_level_count: 1,
+                    sample_count: 1,
+                    dimension: wgpu::TextureDimension::D2,
+                    format,
+                    usage,
+                    view_formats: &[],
+                })
+            };
+            // One array texture for multiview; separate 2D textures otherwise (wgpu's GL
+            // backend on Mesa draws nothing into a layer of an array texture).
+            let colour_texture = |layers| {
+                texture(
+                    "circumspect views",
+                    wgpu::TextureFormat::Rg32Uint,
+                    wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+                    layers,
+                )
+            };
+            let colour = if self.multiview {
+                vec![colour_texture(layers)]
+            } else {
+                (0..layers).map(|_| colour_texture(1)).collect()
+            };
+            let depth = texture(
+                "circumspect depth",
+                wgpu::TextureFormat::Depth32Float,
+                wgpu::TextureUsages::RENDER_ATTACHMENT,
+                self.views_per_pass,
+            );
+            let depth_views = (1..=self.views_per_pass)
+                .map(|count| layer_view(&depth, 0, count, self.multiview))
+                .collect();
+            self.targets = Some(Targets {
+                colour,
+                layers,
+                colour_views: HashMap::new(),
+                depth_views,
+                width,
+                height,
+            });
+        }
+        if let Some(targets) = &mut self.targets {
+            for pass in plan.chunks.iter().flatten() {
+                targets
+                    .colour_views
+                    .entry((pass.first_layer, pass.views))
+                    .or_insert_with(|| {
+                        if self.multiview {
+                            layer_view(&targets.colour[0], pass.first_layer, pass.views, true)
+                        } else {
+                            layer_view(&targets.colour[pass.first_layer as usize], 0, 1, false)
+                        }
+                    });
             }
         }
-        Ok(ranges)
     }
 
-    fn ensure_atlas(&mut self, device: &wgpu::Device, width: u32, height: u32) {
-        let fits = self.atlas.as_ref().is_some_and(|a| {
-            a.width >= width
-                && a.height >= height
-                && u64::from(a.width) * u64::from(a.height)
-                    <= 2 * u64::from(width) * u64::from(height)
-        });
-        if fits {
-            return;
-        }
-        let size = wgpu::Extent3d {
-            width,
-            height,
-            depth_or_array_layers: 1,
+    fn ensure_buffers(
+        &mut self,
+        device: &wgpu::Device,
+        instance_bytes: u64,
+        uniform_bytes: u64,
+        ground_bytes: u64,
+        staging_bytes: u64,
+    ) {
+        let grown = |needed: u64| {
+            needed
+                .next_power_of_two()
+                .min(self.max_buffer_size)
+                .max(needed)
         };
-        let texture = device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("circumspect atlas"),
-            size,
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Rg32Uint,
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
-            view_formats: &[],
-        });
-        let depth = device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("circumspect atlas depth"),
-            size,
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Depth32Float,
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
-            view_formats: &[],
-        });
-        self.atlas = Some(Atlas {
-            view: texture.create_view(&wgpu::TextureViewDescriptor::default()),
-            depth_view: depth.create_view(&wgpu::TextureViewDescriptor::default()),
-            texture,
-            width,
-            height,
-        });
-    }
-
-    fn ensure_buffers(&mut self, device: &wgpu::Device, instance_bytes: u64, staging_bytes: u64) {
         if self
             .instance_buffer
             .as_ref()
             .is_none_or(|b| b.size() < instance_bytes)
         {
-            let size = instance_bytes
-                .next_power_of_two()
-                .min(self.max_buffer_size)
-                .max(instance_bytes);
             self.instance_buffer = Some(device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("circumspect instances"),
-                size,
+                size: grown(instance_bytes),
                 usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             }));
+        }
+        if self
+            .ground_buffer
+            .as_ref()
+            .is_none_or(|b| b.size() < ground_bytes)
+        {
+            self.ground_buffer = Some(device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("circumspect ground"),
+                size: grown(ground_bytes),
+                usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }));
+        }
+        if self
+            .uniforms
+            .as_ref()
+            .is_none_or(|u| u.buffer.size() < uniform_bytes)
+        {
+            let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("circumspect pass views"),
+                size: grown(uniform_bytes),
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("circumspect pass views"),
+                layout: &self.bind_group_layout,
+                entries: &[wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: &buffer,
+                        offset: 0,
+                        size: wgpu::BufferSize::new(PASS_VIEWS_BYTES),
+                    }),
+                }],
+            });
+            self.uniforms = Some(PassUniforms { buffer, bind_group });
         }
         if self
             .staging
@@ -595,104 +945,89 @@ impl SceneDrawer {
         }
     }
 
-    /// Record every chunk's render pass and its copy into the readback buffer.
-    fn encode_chunks(
-        &self,
-        encoder: &mut wgpu::CommandEncoder,
-        layout: &Layout,
-        ranges: &[[Range<u32>; KINDS]],
-        k: &Intrinsics,
-        n_requests: usize,
-    ) {
-        let (Some(atlas), Some(instance_buffer), Some(staging)) =
-            (&self.atlas, &self.instance_buffer, &self.staging)
+    /// Record every pass of `plan` and, after each chunk, the copy of its layers into the
+    /// readback buffer.
+    fn encode(&self, encoder: &mut wgpu::CommandEncoder, layout: &Layout, plan: &Plan) {
+        let (
+            Some(targets),
+            Some(instance_buffer),
+            Some(ground_buffer),
+            Some(uniforms),
+            Some(staging),
+        ) = (
+            &self.targets,
+            &self.instance_buffer,
+            &self.ground_buffer,
+            &self.uniforms,
+            &self.staging,
+        )
         else {
             return;
         };
-        let (atlas_w, atlas_h) = layout.atlas_size();
-        let sky = packed_colour(SKY_RGB, 0);
-        let per_chunk = layout.views_per_chunk();
-        for chunk in 0..layout.chunks as usize {
-            let views = chunk * per_chunk..((chunk + 1) * per_chunk).min(n_requests);
-            {
-                let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                    label: Some("circumspect views"),
-                    color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                        view: &atlas.view,
-                        depth_slice: None,
-                        resolve_target: None,
-                        ops: wgpu::Operations {
-                            load: wgpu::LoadOp::Clear(wgpu::Color {
-                                r: 0.0,
-                                g: f64::from(sky),
-                                b: 0.0,
-                                a: 0.0,
-                            }),
-                            store: wgpu::StoreOp::Store,
-                        },
-                    })],
-                    depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                        view: &atlas.depth_view,
-                        depth_ops: Some(wgpu::Operations {
-                            load: wgpu::LoadOp::Clear(1.0),
-                            store: wgpu::StoreOp::Discard,
-                        }),
-                        stencil_ops: None,
-                    }),
-                    timestamp_writes: None,
-                    occlusion_query_set: None,
-                    multiview_mask: None,
-                });
-                pass.set_pipeline(&self.pipeline);
-                pass.set_vertex_buffer(0, self.vertex_buffer.slice(..));
-                pass.set_vertex_buffer(1, instance_buffer.slice(..));
-                pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint16);
-                if self.merged_draws {
-                    for (kind, mesh) in self.meshes.iter().enumerate() {
-                        let instances =
-                            ranges[views.start][kind].start..ranges[views.end - 1][kind].end;
-                        if !instances.is_empty() {
-                            pass.draw_indexed(mesh.indices.clone(), mesh.base_vertex, instances);
-                        }
-                    }
-                } else {
-                    for v in views.clone() {
-                        let (_, tx, ty) = layout.tile(v);
-                        pass.set_scissor_rect(tx * k.width, ty * k.height, k.width, k.height);
-                        for (kind, mesh) in self.meshes.iter().enumerate() {
-                            let instances = ranges[v][kind].clone();
-                            if !instances.is_empty() {
-                                pass.draw_indexed(
-                                    mesh.indices.clone(),
-                                    mesh.base_vertex,
-                                    instances,
-                                );
-                            }
-                        }
+        let mut pass_index = 0u64;
+        for (chunk, passes) in plan.chunks.iter().enumerate() {
+            let first_layer = chunk as u64 * u64::from(plan.chunk_layers);
+            let mut chunk_views = 0;
+            for pass in passes {
+                chunk_views += pass.views;
+                let offset = u32::try_from(pass_index * self.uniform_stride).unwrap_or(u32::MAX);
+                pass_index += 1;
+                let (Some(colour_view), Some(depth_view), Some(Some(pipeline))) = (
+                    targets.colour_views.get(&(pass.first_layer, pass.views)),
+                    targets.depth_views.get(pass.views as usize - 1),
+                    self.pipelines.get(pass.views as usize - 1),
+                ) else {
+                    continue;
+                };
+                let mut render_pass = begin_pass(
+                    encoder,
+                    colour_view,
+                    depth_view,
+                    self.multiview_mask(pass.views),
+                );
+                render_pass.set_pipeline(pipeline);
+                render_pass.set_bind_group(0, &uniforms.bind_group, &[offset]);
+                render_pass.set_vertex_buffer(0, self.vertex_buffer.slice(..));
+                render_pass.set_vertex_buffer(1, instance_buffer.slice(..));
+                render_pass
+                    .set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint16);
+                for (mesh, instances) in self.meshes.iter().zip(&pass.instances) {
+                    if !instances.is_empty() {
+                        render_pass.draw_indexed(
+                            mesh.indices.clone(),
+                            mesh.base_vertex,
+                            instances.clone(),
+                        );
                     }
                 }
+                render_pass.set_vertex_buffer(0, ground_buffer.slice(..));
+                for (vertices, instance) in &pass.ground {
+                    if !vertices.is_empty() {
+                        render_pass.draw(vertices.clone(), *instance..*instance + 1);
+                    }
+                }
+                drop(render_pass);
+                if !self.multiview {
+                    copy_layers(
+                        encoder,
+                        &targets.colour[pass.first_layer as usize],
+                        staging,
+                        layout,
+                        (first_layer + u64::from(pass.first_layer)) * layout.view_bytes(),
+                        1,
+                    );
+                }
             }
-            encoder.copy_texture_to_buffer(
-                wgpu::TexelCopyTextureInfo {
-                    texture: &atlas.texture,
-                    mip_level: 0,
-                    origin: wgpu::Origin3d::ZERO,
-                    aspect: wgpu::TextureAspect::All,
-                },
-                wgpu::TexelCopyBufferInfo {
-                    buffer: staging,
-                    layout: wgpu::TexelCopyBufferLayout {
-                        offset: chunk as u64 * layout.chunk_bytes(),
-                        bytes_per_row: Some(layout.bytes_per_row),
-                        rows_per_image: Some(atlas_h),
-                    },
-                },
-                wgpu::Extent3d {
-                    width: atlas_w,
-                    height: atlas_h,
-                    depth_or_array_layers: 1,
-                },
-            );
+            if self.multiview {
+                copy_layers(
+                    encoder,
+                    &targets.colour[0],
+                    staging,
+                    layout,
+                    first_layer * layout.view_bytes(),
+                    chunk_views,
+                );
+            }
         }
     }
 
@@ -715,45 +1050,68 @@ impl SceneDrawer {
             return Err(RenderError::EmptyRequest);
         }
         validate_intrinsics(k, self.max_texture_dim)?;
-        let layout = Layout::new(requests.len(), k.width, k.height);
-        let staging_bytes = layout.chunk_bytes() * u64::from(layout.chunks);
-        if staging_bytes > self.max_buffer_size {
-            return Err(RenderError::BatchTooLarge {
-                views: requests.len(),
-                width: k.width,
-                height: k.height,
-                bytes: staging_bytes,
-                max_bytes: self.max_buffer_size,
-            });
+        let layout = Layout::new(k.width, k.height);
+        let max_bytes = self.max_buffer_size;
+        let too_large = |bytes: u64| RenderError::BatchTooLarge {
+            views: requests.len(),
+            width: k.width,
+            height: k.height,
+            bytes,
+            max_bytes,
+        };
+        let staging_bytes = layout.view_bytes() * requests.len() as u64;
+        if staging_bytes > max_bytes {
+            return Err(too_large(staging_bytes));
         }
-        let ranges = self.build_instances(k, requests, &layout)?;
+        let plan = self.plan(k, requests, &layout)?;
         let instance_bytes = std::mem::size_of_val(self.instances.as_slice()) as u64;
-        if instance_bytes > self.max_buffer_size {
-            return Err(RenderError::BatchTooLarge {
-                views: requests.len(),
-                width: k.width,
-                height: k.height,
-                bytes: instance_bytes,
-                max_bytes: self.max_buffer_size,
-            });
+        let uniform_bytes = self.pass_views.len() as u64;
+        let ground_bytes = (std::mem::size_of_val(self.ground_vertices.as_slice()) as u64).max(4);
+        for bytes in [instance_bytes, uniform_bytes, ground_bytes] {
+            if bytes > max_bytes {
+                return Err(too_large(bytes));
+            }
         }
-        let (atlas_w, atlas_h) = layout.atlas_size();
 
         let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let out_of_memory = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
-        self.ensure_atlas(device, atlas_w, atlas_h);
-        self.ensure_buffers(device, instance_bytes, staging_bytes);
-        let (Some(instance_buffer), Some(staging)) = (&self.instance_buffer, &self.staging) else {
+        for views in 1..=self.views_per_pass {
+            if plan.chunks.iter().flatten().any(|p| p.views == views) {
+                self.ensure_pipeline(device, views);
+            }
+        }
+        self.ensure_targets(device, k.width, k.height, &plan);
+        self.ensure_buffers(
+            device,
+            instance_bytes,
+            uniform_bytes,
+            ground_bytes,
+            staging_bytes,
+        );
+        let (Some(instance_buffer), Some(ground_buffer), Some(uniforms), Some(staging)) = (
+            &self.instance_buffer,
+            &self.ground_buffer,
+            &self.uniforms,
+            &self.staging,
+        ) else {
             return Err(RenderError::Device {
                 operation: "allocating buffers",
                 message: "buffers missing after allocation".into(),
             });
         };
         queue.write_buffer(instance_buffer, 0, bytemuck::cast_slice(&self.instances));
+        queue.write_buffer(&uniforms.buffer, 0, &self.pass_views);
+        if !self.ground_vertices.is_empty() {
+            queue.write_buffer(
+                ground_buffer,
+                0,
+                bytemuck::cast_slice(&self.ground_vertices),
+            );
+        }
         let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
             label: Some("circumspect render"),
         });
-        self.encode_chunks(&mut encoder, &layout, &ranges, k, requests.len());
+        self.encode(&mut encoder, &layout, &plan);
         let submission = queue.submit([encoder.finish()]);
         let (sender, receiver) = mpsc::channel();
         let slice = staging.slice(..staging_bytes);
@@ -773,37 +1131,136 @@ impl SceneDrawer {
                 message: error.to_string(),
             });
         }
-        device
-            .poll(wgpu::PollType::Wait {
-                submission_index: Some(submission),
-                timeout: None,
-            })
-            .map_err(|source| RenderError::Poll { source })?;
-        match receiver.recv() {
-            Ok(Ok(())) => {}
-            Ok(Err(source)) => return Err(RenderError::Readback { source }),
-            Err(_) => {
-                return Err(RenderError::Device {
-                    operation: "readback",
-                    message: "the map callback was never called".into(),
-                })
-            }
-        }
+        wait_for_map(device, submission, &receiver)?;
         {
             let mapped = slice.get_mapped_range().map_err(|e| RenderError::Device {
                 operation: "readback",
                 message: e.to_string(),
             })?;
-            unpack(&mapped, &layout, requests.len(), frames);
+            unpack(&mapped, &layout, &plan.order, frames);
         }
         staging.unmap();
         Ok(())
     }
 }
 
-/// De-tile the mapped atlas rows into `frames`, split over the available cores by view
-/// (the rasteriser threads are idle by now).
-fn unpack(data: &[u8], layout: &Layout, count: usize, frames: &mut Frames) {
+/// Wait for `submission` and the mapping of the readback that `receiver` reports.
+fn wait_for_map(
+    device: &wgpu::Device,
+    submission: wgpu::SubmissionIndex,
+    receiver: &mpsc::Receiver<Result<(), wgpu::BufferAsyncError>>,
+) -> Result<(), RenderError> {
+    device
+        .poll(wgpu::PollType::Wait {
+            submission_index: Some(submission),
+            timeout: None,
+        })
+        .map_err(|source| RenderError::Poll { source })?;
+    match receiver.recv() {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(source)) => Err(RenderError::Readback { source }),
+        Err(_) => Err(RenderError::Device {
+            operation: "readback",
+            message: "the map callback was never called".into(),
+        }),
+    }
+}
+
+/// Begin a pass that clears `colour` to the sky and `depth` to the far plane.
+fn begin_pass<'e>(
+    encoder: &'e mut wgpu::CommandEncoder,
+    colour: &wgpu::TextureView,
+    depth: &wgpu::TextureView,
+    multiview_mask: Option<NonZeroU32>,
+) -> wgpu::RenderPass<'e> {
+    let sky = packed_colour(SKY_RGB, 0);
+    encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+        label: Some("circumspect views"),
+        color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+            view: colour,
+            depth_slice: None,
+            resolve_target: None,
+            ops: wgpu::Operations {
+                load: wgpu::LoadOp::Clear(wgpu::Color {
+                    r: 0.0,
+                    g: f64::from(sky),
+                    b: 0.0,
+                    a: 0.0,
+                }),
+                store: wgpu::StoreOp::Store,
+            },
+        })],
+        depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+            view: depth,
+            depth_ops: Some(wgpu::Operations {
+                load: wgpu::LoadOp::Clear(1.0),
+                store: wgpu::StoreOp::Discard,
+            }),
+            stencil_ops: None,
+        }),
+        timestamp_writes: None,
+        occlusion_query_set: None,
+        multiview_mask,
+    })
+}
+
+/// Record the copy of layers `0..layers` of `texture` into `staging` from `offset`.
+fn copy_layers(
+    encoder: &mut wgpu::CommandEncoder,
+    texture: &wgpu::Texture,
+    staging: &wgpu::Buffer,
+    layout: &Layout,
+    offset: u64,
+    layers: u32,
+) {
+    encoder.copy_texture_to_buffer(
+        wgpu::TexelCopyTextureInfo {
+            texture,
+            mip_level: 0,
+            origin: wgpu::Origin3d::ZERO,
+            aspect: wgpu::TextureAspect::All,
+        },
+        wgpu::TexelCopyBufferInfo {
+            buffer: staging,
+            layout: wgpu::TexelCopyBufferLayout {
+                offset,
+                bytes_per_row: Some(layout.bytes_per_row),
+                rows_per_image: Some(layout.height),
+            },
+        },
+        wgpu::Extent3d {
+            width: layout.width,
+            height: layout.height,
+            depth_or_array_layers: layers,
+        },
+    );
+}
+
+/// A view of `count` layers of `texture` from `first`: a 2D array where passes are
+/// multiview, plain 2D otherwise.
+fn layer_view(
+    texture: &wgpu::Texture,
+    first: u32,
+    count: u32,
+    multiview: bool,
+) -> wgpu::TextureView {
+    texture.create_view(&wgpu::TextureViewDescriptor {
+        label: Some("circumspect layers"),
+        dimension: Some(if multiview {
+            wgpu::TextureViewDimension::D2Array
+        } else {
+            wgpu::TextureViewDimension::D2
+        }),
+        base_array_layer: first,
+        array_layer_count: Some(count),
+        ..Default::default()
+    })
+}
+
+/// Split the mapped readback into `frames`: layer `l` holds request `order[l]`. Split over
+/// the available cores by view (the rasteriser threads are idle by now).
+fn unpack(data: &[u8], layout: &Layout, order: &[usize], frames: &mut Frames) {
+    let count = order.len();
     let (w, h) = (layout.width as usize, layout.height as usize);
     let n = w * h;
     frames.width = layout.width;
@@ -812,25 +1269,30 @@ fn unpack(data: &[u8], layout: &Layout, count: usize, frames: &mut Frames) {
     frames.rgb.resize(3 * n * count, 0);
     frames.depth_m.resize(n * count, 0.0);
     frames.mask.resize(n * count, 0);
+    let view_bytes = layout.view_bytes() as usize;
+    let mut layer_of = vec![0; count];
+    for (layer, &r) in order.iter().enumerate() {
+        layer_of[r] = layer;
+    }
     let threads = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
     let views_per_thread = count.div_ceil(threads.min(count).max(1));
-    let parts = frames
-        .rgb
-        .chunks_mut(3 * n * views_per_thread)
+    let parts = layer_of
+        .chunks(views_per_thread)
+        .zip(frames.rgb.chunks_mut(3 * n * views_per_thread))
         .zip(frames.depth_m.chunks_mut(n * views_per_thread))
         .zip(frames.mask.chunks_mut(n * views_per_thread))
         .enumerate();
     std::thread::scope(|scope| {
-        for (part, ((rgb, depth), mask)) in parts {
-            let first = part * views_per_thread;
+        for (part, (((layers, rgb), depth), mask)) in parts {
             let mut work = move || {
-                for (k, ((rgb, depth), mask)) in rgb
-                    .chunks_exact_mut(3 * n)
+                for (((&layer, rgb), depth), mask) in layers
+                    .iter()
+                    .zip(rgb.chunks_exact_mut(3 * n))
                     .zip(depth.chunks_exact_mut(n))
                     .zip(mask.chunks_exact_mut(n))
-                    .enumerate()
                 {
-                    unpack_view(data, layout, first + k, rgb, depth, mask);
+                    let texels = &data[layer * view_bytes..(layer + 1) * view_bytes];
+                    unpack_view(texels, layout, rgb, depth, mask);
                 }
             };
             if part == 0 {
@@ -843,37 +1305,24 @@ fn unpack(data: &[u8], layout: &Layout, count: usize, frames: &mut Frames) {
     });
 }
 
-fn unpack_view(
-    data: &[u8],
-    layout: &Layout,
-    v: usize,
-    rgb: &mut [u8],
-    depth: &mut [f32],
-    mask: &mut [u8],
-) {
-    let (w, h) = (layout.width as usize, layout.height as usize);
-    let bpr = layout.bytes_per_row as usize;
-    let (chunk, tx, ty) = layout.tile(v);
-    let base = chunk * layout.chunk_bytes() as usize
-        + ty as usize * h * bpr
-        + tx as usize * w * TEXEL_BYTES as usize;
-    for y in 0..h {
-        let start = base + y * bpr;
-        let row = &data[start..start + w * TEXEL_BYTES as usize];
-        let depth_row = &mut depth[y * w..(y + 1) * w];
-        let rgb_row = &mut rgb[3 * y * w..3 * (y + 1) * w];
-        let mask_row = &mut mask[y * w..(y + 1) * w];
-        for (((texel, z), c), m) in row
-            .chunks_exact(TEXEL_BYTES as usize)
-            .zip(depth_row.iter_mut())
-            .zip(rgb_row.chunks_exact_mut(3))
-            .zip(mask_row.iter_mut())
-        {
-            *z = f32::from_le_bytes([texel[0], texel[1], texel[2], texel[3]]);
-            c[0] = texel[4];
-            c[1] = texel[5];
-            c[2] = texel[6];
-            *m = texel[7];
+/// One view's rows of texels (depth bits, r, g, b, mask) into its colour, depth and mask.
+fn unpack_view(data: &[u8], layout: &Layout, rgb: &mut [u8], depth: &mut [f32], mask: &mut [u8]) {
+    let w = layout.width as usize;
+    let row_bytes = w * TEXEL_BYTES as usize;
+    for (((row, depth_row), rgb_row), mask_row) in data
+        .chunks_exact(layout.bytes_per_row as usize)
+        .zip(depth.chunks_exact_mut(w))
+        .zip(rgb.chunks_exact_mut(3 * w))
+        .zip(mask.chunks_exact_mut(w))
+    {
+        let row = &row[..row_bytes];
+        for (i, texel) in row.chunks_exact(TEXEL_BYTES as usize).enumerate() {
+            let z = u32::from_le_bytes([texel[0], texel[1], texel[2], texel[3]]);
+            depth_row[i] = f32::from_bits(z);
+            rgb_row[3 * i] = texel[4];
+            rgb_row[3 * i + 1] = texel[5];
+            rgb_row[3 * i + 2] = texel[6];
+            mask_row[i] = texel[7];
         }
     }
 }

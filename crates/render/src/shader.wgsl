@@ -1,25 +1,24 @@
-// Flat-colour Lambert + ambient shading of instanced meshes into an atlas of views.
-// One Rg32Uint target per pixel: x = bits of camera-frame depth (metres, f32),
-// y = r | g << 8 | b << 16 | mask << 24.
+// Flat-colour Lambert + ambient shading of instanced meshes. One Rg32Uint target per
+// pixel: x = bits of camera-frame depth (metres, f32), y = r | g << 8 | b << 16 | mask << 24.
 //
-// The host prepends `enable clip_distances;` and defines CLIP_TO_TILE as true when the
-// device supports clip distances; each instance is then clipped to its view's tile, so all
-// views of one mesh go in one draw. Otherwise each view is drawn under its own scissor.
+// A render pass draws one scene for up to MAX_VIEWS views of it. Where the device has
+// multiview, the host replaces VIEW_INDEX_PARAM by the `view_index` builtin and VIEW_INDEX
+// by its name, and each view of the pass goes to its own array layer; otherwise a pass
+// has one view and VIEW_INDEX is 0.
 
 const AMBIENT: f32 = 0.4;
+// `only_view` of an instance drawn in every view of its pass.
+const ALL_VIEWS: u32 = 0xffffffffu;
 const DIFFUSE: f32 = 0.6;
 
-struct VertexOut {
-    @builtin(position) position: vec4<f32>,
-    @location(0) depth_m: f32,
-    @location(1) normal_obj: vec3<f32>,
-    @location(2) @interpolate(flat) light_obj: vec3<f32>,
-    @location(3) @interpolate(flat) colour: u32,
-    CLIP_FIELD
+struct PassViews {
+    // clip_from_world of each view of the pass.
+    clip_from_world: array<mat4x4<f32>, MAX_VIEWS>,
 };
 
-// The fragment stage's view of VertexOut (clip distances are vertex-stage only).
-struct FragmentIn {
+@group(0) @binding(0) var<uniform> pass_views: PassViews;
+
+struct VertexOut {
     @builtin(position) position: vec4<f32>,
     @location(0) depth_m: f32,
     @location(1) normal_obj: vec3<f32>,
@@ -31,16 +30,22 @@ struct FragmentIn {
 fn vs_main(
     @location(0) position: vec3<f32>,
     @location(1) normal: vec3<f32>,
-    @location(2) clip_row0: vec4<f32>,
-    @location(3) clip_row1: vec4<f32>,
-    @location(4) clip_row2: vec4<f32>,
-    @location(5) clip_row3: vec4<f32>,
-    @location(6) tile_ndc: vec4<f32>,
-    @location(7) light_obj: vec3<f32>,
-    @location(8) colour: u32,
+    @location(2) world_row0: vec4<f32>,
+    @location(3) world_row1: vec4<f32>,
+    @location(4) world_row2: vec4<f32>,
+    @location(5) light_obj: vec3<f32>,
+    @location(6) colour: u32,
+    @location(7) only_view: u32,
+    VIEW_INDEX_PARAM
 ) -> VertexOut {
     let p = vec4<f32>(position, 1.0);
-    let clip = vec4<f32>(dot(clip_row0, p), dot(clip_row1, p), dot(clip_row2, p), dot(clip_row3, p));
+    let world = vec4<f32>(dot(world_row0, p), dot(world_row1, p), dot(world_row2, p), 1.0);
+    var clip = pass_views.clip_from_world[VIEW_INDEX] * world;
+    if only_view != ALL_VIEWS && only_view != VIEW_INDEX {
+        // Another view's instance: every vertex beyond the right edge, so the triangle is
+        // rejected whole (never clipped).
+        clip = vec4<f32>(2.0, 2.0, 0.5, 1.0);
+    }
     var out: VertexOut;
     out.position = clip;
     // clip.w is the camera-frame z: the projection's last row is (0, 0, 1, 0).
@@ -48,12 +53,11 @@ fn vs_main(
     out.normal_obj = normal;
     out.light_obj = light_obj;
     out.colour = colour;
-    CLIP_ASSIGN
     return out;
 }
 
 @fragment
-fn fs_main(in: FragmentIn) -> @location(0) vec2<u32> {
+fn fs_main(in: VertexOut) -> @location(0) vec2<u32> {
     let n = normalize(in.normal_obj);
     let shade = AMBIENT + DIFFUSE * max(dot(n, in.light_obj), 0.0);
     let albedo = vec3<f32>(
