@@ -49,8 +49,9 @@ const GROUND_INSET_PX: f32 = 0.25;
 /// Bytes per target texel: depth bits + packed colour and mask.
 const TEXEL_BYTES: u32 = 8;
 /// The most colour-target bytes kept for one chunk of views (a batch larger than this is
-/// drawn as several chunks, each followed by its copy, in the same submission).
-const MAX_CHUNK_BYTES: u64 = 64 << 20;
+/// drawn as several chunks, each followed by its copy, in the same submission). 8 MiB
+/// (64 views of 128×128) measured faster at 256 views per submit than 64 MiB (cache).
+const MAX_CHUNK_BYTES: u64 = 8 << 20;
 /// Bytes of one pass's `PassViews` uniform (`MAX_VIEWS_PER_PASS` matrices).
 const PASS_VIEWS_BYTES: u64 = 64 * MAX_VIEWS_PER_PASS as u64;
 
@@ -1315,14 +1316,54 @@ fn unpack_view(data: &[u8], layout: &Layout, rgb: &mut [u8], depth: &mut [f32], 
         .zip(rgb.chunks_exact_mut(3 * w))
         .zip(mask.chunks_exact_mut(w))
     {
-        let row = &row[..row_bytes];
-        for (i, texel) in row.chunks_exact(TEXEL_BYTES as usize).enumerate() {
-            let z = u32::from_le_bytes([texel[0], texel[1], texel[2], texel[3]]);
-            depth_row[i] = f32::from_bits(z);
-            rgb_row[3 * i] = texel[4];
-            rgb_row[3 * i + 1] = texel[5];
-            rgb_row[3 * i + 2] = texel[6];
-            mask_row[i] = texel[7];
+        // `[u8; 8]` has alignment 1, and a row is a whole number of texels.
+        let texels: &[[u8; 8]] = bytemuck::cast_slice(&row[..row_bytes]);
+        for ((&texel, z), m) in texels.iter().zip(depth_row).zip(mask_row) {
+            let bits = u64::from_le_bytes(texel);
+            *z = f32::from_bits(bits as u32);
+            *m = (bits >> 56) as u8;
+        }
+        // Colour four texels (12 bytes) at a time, then the rest one by one.
+        let quads = texels.chunks_exact(4);
+        let rest = quads.remainder();
+        for (quad, out) in quads.zip(rgb_row.chunks_exact_mut(12)) {
+            let c = |i: usize| (u64::from_le_bytes(quad[i]) >> 32) & 0xff_ffff;
+            let low = c(0) | c(1) << 24 | c(2) << 48;
+            let high = (c(2) >> 16 | c(3) << 8) as u32;
+            out[..8].copy_from_slice(&low.to_le_bytes());
+            out[8..].copy_from_slice(&high.to_le_bytes());
+        }
+        let done = 3 * (w - rest.len());
+        for (texel, out) in rest.iter().zip(rgb_row[done..].chunks_exact_mut(3)) {
+            out.copy_from_slice(&texel[4..7]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unpack_splits_texels_into_depth_colour_and_mask() {
+        for width in [1u32, 3, 4, 5, 33] {
+            let layout = Layout::new(width, 2);
+            let data: Vec<u8> = (0..layout.view_bytes())
+                .map(|i| (i * 7 % 251) as u8)
+                .collect();
+            let n = 2 * width as usize;
+            let (mut rgb, mut depth, mut mask) = (vec![0; 3 * n], vec![0.0; n], vec![0; n]);
+            unpack_view(&data, &layout, &mut rgb, &mut depth, &mut mask);
+            for p in 0..n {
+                let (x, y) = (p % width as usize, p / width as usize);
+                let t = &data[y * layout.bytes_per_row as usize + 8 * x..][..8];
+                assert_eq!(
+                    depth[p].to_bits(),
+                    u32::from_le_bytes([t[0], t[1], t[2], t[3]])
+                );
+                assert_eq!(&rgb[3 * p..3 * p + 3], &t[4..7], "width {width} pixel {p}");
+                assert_eq!(mask[p], t[7]);
+            }
         }
     }
 }
