@@ -244,7 +244,7 @@ fn render_matches_parry_ray_casts_in_depth_mask_and_shading() {
     );
     // Colour is the catalog albedo times one shade factor (hue kept, ±2 levels for
     // rounding), and the shade matches Lambert + ambient for the exact normal within 0.06
-    // (the mesh normals of curved surfaces are interpolated across facets).
+    // (shading is computed at the mesh vertices and interpolated across facets).
     assert!(
         ratio(stats.hue_ok, stats.hue_checked) >= 0.99,
         "hue: {stats:?}"

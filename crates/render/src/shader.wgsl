@@ -21,9 +21,8 @@ struct PassViews {
 struct VertexOut {
     @builtin(position) position: vec4<f32>,
     @location(0) depth_m: f32,
-    @location(1) normal_obj: vec3<f32>,
-    @location(2) @interpolate(flat) light_obj: vec3<f32>,
-    @location(3) @interpolate(flat) colour: u32,
+    @location(1) shade: f32,
+    @location(2) @interpolate(flat) colour: u32,
 };
 
 @vertex
@@ -50,16 +49,15 @@ fn vs_main(
     out.position = clip;
     // clip.w is the camera-frame z: the projection's last row is (0, 0, 1, 0).
     out.depth_m = clip.w;
-    out.normal_obj = normal;
-    out.light_obj = light_obj;
+    // Lambert + ambient per vertex, interpolated across the triangle (Gouraud).
+    out.shade = AMBIENT + DIFFUSE * max(dot(normal, light_obj), 0.0);
     out.colour = colour;
     return out;
 }
 
 @fragment
 fn fs_main(in: VertexOut) -> @location(0) vec2<u32> {
-    let n = normalize(in.normal_obj);
-    let shade = AMBIENT + DIFFUSE * max(dot(n, in.light_obj), 0.0);
+    let shade = in.shade;
     let albedo = vec3<f32>(
         f32(in.colour & 0xffu),
         f32((in.colour >> 8u) & 0xffu),
