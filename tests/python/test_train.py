@@ -127,6 +127,45 @@ def test_q_targets_equal_mc_returns() -> None:
         np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
 
 
+# --- extra exists questions ----------------------------------------------------------
+
+
+def test_extra_exists_queries_answer_from_the_object_list_and_are_balanced() -> None:
+    rng = np.random.default_rng(7)
+    _, labels = random_frame(rng, 64, 6)
+    shape, colour = torch.as_tensor(labels["object_shape"]), torch.as_tensor(labels["object_colour"])
+    gen = torch.Generator().manual_seed(3)
+    queries, answers = streams.draw_exists_queries(shape, colour, 50, gen)
+    assert queries.shape == (64, 50, 2) and answers.shape == (64, 50)
+    assert 0 <= int(queries[..., 0].min()) and int(queries[..., 0].max()) < NUM_SHAPES
+    assert 0 <= int(queries[..., 1].min()) and int(queries[..., 1].max()) < NUM_COLOURS
+    for b in range(64):
+        n = int(labels["count"][b])
+        present = set(zip(labels["object_shape"][b, :n].tolist(), labels["object_colour"][b, :n].tolist(), strict=True))
+        for (qs, qc), a in zip(queries[b].tolist(), answers[b].tolist(), strict=True):
+            assert a == float((qs, qc) in present)
+    # Half name a present object; a few of the uniform draws hit one too.
+    assert 0.5 <= float(answers.mean()) <= 0.65
+    again, _ = streams.draw_exists_queries(shape, colour, 50, torch.Generator().manual_seed(3))
+    assert torch.equal(queries, again)
+
+
+def test_exists_loss_weighs_every_question_the_same() -> None:
+    rng = np.random.default_rng(8)
+    out, labels = random_frame(rng, 5, 4)
+    lab = frame_labels_from(labels)._replace(exists_answer=torch.ones(5))
+    own = torch.nn.functional.binary_cross_entropy_with_logits(out.exists, lab.exists_answer, reduction="none")
+    assert torch.allclose(streams.exists_loss(out, lab), own)
+    extra_logits = torch.as_tensor(rng.normal(size=(5, 3)), dtype=torch.float32)
+    extra_answer = torch.as_tensor(rng.integers(0, 2, size=(5, 3)), dtype=torch.float32)
+    out = out._replace(exists_extra=extra_logits)
+    lab = lab._replace(exists_extra_answer=extra_answer)
+    every = torch.cat([out.exists[:, None], extra_logits], dim=1)
+    answers = torch.cat([lab.exists_answer[:, None], extra_answer], dim=1)
+    expected = torch.nn.functional.binary_cross_entropy_with_logits(every, answers, reduction="none").mean(dim=1)
+    assert torch.allclose(streams.exists_loss(out, lab), expected)
+
+
 # --- enumerate stream ----------------------------------------------------------------
 
 

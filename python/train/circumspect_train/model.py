@@ -121,6 +121,8 @@ class HeadOutputs(NamedTuple):
     """[B, M] per decoder step logit that step k emits an object."""
     q: torch.Tensor
     """[B, A] Q value of each action."""
+    exists_extra: torch.Tensor | None = None
+    """[B, K] logits of the extra ``exists`` queries (training only; see ``Queries``)."""
 
 
 class Queries(NamedTuple):
@@ -131,6 +133,9 @@ class Queries(NamedTuple):
     on_top: torch.Tensor
     below_shape: torch.Tensor
     screen: torch.Tensor
+    exists_extra: torch.Tensor | None = None
+    """[B, K, 2] extra ``exists`` queries drawn in training from the frame's ground-truth
+    object list (``streams.draw_exists_queries``); None = the env's query only."""
 
 
 LstmState = tuple[torch.Tensor, torch.Tensor]
@@ -145,6 +150,23 @@ def one_hot_query(query: torch.Tensor) -> torch.Tensor:
     shape = nn.functional.one_hot(query[:, 0].clamp(min=0), NUM_SHAPES)
     colour = nn.functional.one_hot(query[:, 1].clamp(min=0), NUM_COLOURS)
     return torch.cat([shape, colour], dim=1).float()
+
+
+class QueryHead(nn.Module):
+    """A query stream's head: an MLP on s_i, the query's one-hots, and s_i gated by a learned
+    projection of the query (s ⊙ W·q). The gate lets the head pick out the part of the
+    embedding that concerns the named (shape, colour) pair; a concatenation alone has to
+    learn that conjunction in its hidden layer, which a few thousand CPU updates did not
+    manage for ``exists``."""
+
+    def __init__(self, embedding: int, hidden: int, out_dim: int) -> None:
+        super().__init__()
+        self.gate = nn.Linear(QUERY_DIM, embedding)
+        self.mlp = _mlp(2 * embedding + QUERY_DIM, hidden, out_dim)
+
+    def forward(self, s: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
+        q = one_hot_query(query)
+        return self.mlp(torch.cat([s, q, s * self.gate(q)], dim=1))
 
 
 class EnumerateDecoder(nn.Module):
@@ -196,11 +218,11 @@ class SceneModel(nn.Module):
 
         e, hh, m = config.embedding, config.head_hidden, config.max_objects
         self.count_head = _mlp(e, hh, m + 1)
-        self.exists_head = _mlp(e + QUERY_DIM, hh, 1)
-        self.locate_head = _mlp(e + QUERY_DIM, hh, 3)
-        self.on_top_head = _mlp(e + QUERY_DIM, hh, ON_TOP_CLASSES)
-        self.below_shape_head = _mlp(e + QUERY_DIM, hh, BELOW_SHAPE_CLASSES)
-        self.screen_head = _mlp(e + QUERY_DIM, hh, 3)
+        self.exists_head = QueryHead(e, hh, 1)
+        self.locate_head = QueryHead(e, hh, 3)
+        self.on_top_head = QueryHead(e, hh, ON_TOP_CLASSES)
+        self.below_shape_head = QueryHead(e, hh, BELOW_SHAPE_CLASSES)
+        self.screen_head = QueryHead(e, hh, 3)
         self.enumerate_head = EnumerateDecoder(e, config.decoder_hidden, m)
         self.q_head = _mlp(e, hh, config.n_actions)
 
@@ -213,18 +235,20 @@ class SceneModel(nn.Module):
     def heads(self, s: torch.Tensor, queries: Queries) -> HeadOutputs:
         """Every head's output from scene embeddings ``s`` [N, E] and their queries (each [N, 2])."""
 
-        def with_query(query: torch.Tensor) -> torch.Tensor:
-            return torch.cat([s, one_hot_query(query)], dim=1)
-
-        screen = self.screen_head(with_query(queries.screen))
+        screen = self.screen_head(s, queries.screen)
         enum = self.enumerate_head(s)
+        exists_extra = None
+        if queries.exists_extra is not None:
+            k = queries.exists_extra.shape[1]
+            flat = self.exists_head(s.repeat_interleave(k, dim=0), queries.exists_extra.reshape(-1, 2))
+            exists_extra = flat.view(-1, k)
         return HeadOutputs(
             embedding=s,
             count_logits=self.count_head(s),
-            exists=self.exists_head(with_query(queries.exists)).squeeze(1),
-            locate=self.locate_head(with_query(queries.locate)),
-            on_top=self.on_top_head(with_query(queries.on_top)),
-            below_shape=self.below_shape_head(with_query(queries.below_shape)),
+            exists=self.exists_head(s, queries.exists).squeeze(1),
+            locate=self.locate_head(s, queries.locate),
+            on_top=self.on_top_head(s, queries.on_top),
+            below_shape=self.below_shape_head(s, queries.below_shape),
             screen_uv=screen[:, :2],
             screen_visible=screen[:, 2],
             enum_shape=enum[..., :NUM_SHAPES],
@@ -232,6 +256,7 @@ class SceneModel(nn.Module):
             enum_position=enum[..., NUM_SHAPES + NUM_COLOURS : NUM_SHAPES + NUM_COLOURS + 3],
             enum_continue=enum[..., -1],
             q=self.q_head(s),
+            exists_extra=exists_extra,
         )
 
     def use_batch_statistics(self) -> None:

@@ -16,7 +16,7 @@ import torch
 from torch.nn import functional as F
 
 import circumspect as cs
-from circumspect_train.model import NUM_COLOURS, HeadOutputs, Queries
+from circumspect_train.model import NUM_COLOURS, NUM_SHAPES, HeadOutputs, Queries
 
 STREAMS = ("enumerate", "count", "exists", "locate", "on_top", "below_shape", "screen")
 
@@ -45,12 +45,50 @@ class FrameLabels(NamedTuple):
     """[B, 2] float, (u/W − 0.5, v/H − 0.5); 0 where not finite."""
     screen_visible: torch.Tensor
     """[B] float 0/1."""
+    exists_extra_answer: torch.Tensor | None = None
+    """[B, K] float 0/1 answers of ``queries.exists_extra`` (None without extra queries)."""
+
+
+def draw_exists_queries(
+    object_shape: torch.Tensor, object_colour: torch.Tensor, k: int, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``k`` more ``exists`` queries per env from its ground-truth object list ([B, M], -1
+    padding): each names one of the env's objects with probability ½, else a uniform
+    (shape, colour) pair, and its answer is whether the list holds that pair. Returns
+    queries [B, k, 2] int64 and answers [B, k] float.
+
+    The env asks one ``exists`` question per episode; that is 16 answers per update, too few
+    for a small model to learn the (shape, colour) conjunction in minutes of CPU training.
+    These extra questions come from the same ground truth, so they add supervision, not
+    information the stream would not have.
+    """
+    batch, _ = object_shape.shape
+    dev = object_shape.device
+
+    def uniform(shape: tuple[int, int], high: int | torch.Tensor) -> torch.Tensor:
+        return (torch.rand(shape, generator=generator).to(dev) * high).long()
+
+    n = (object_shape >= 0).sum(dim=1).clamp(min=1)
+    pick = uniform((batch, k), n[:, None]).clamp(max=object_shape.shape[1] - 1)
+    present = torch.rand((batch, k), generator=generator).to(dev) < 0.5
+    shape = torch.where(present, object_shape.gather(1, pick), uniform((batch, k), NUM_SHAPES))
+    colour = torch.where(present, object_colour.gather(1, pick), uniform((batch, k), NUM_COLOURS))
+    # A scene with no objects has only -1 padding: ask about pair (0, 0), answer no.
+    shape, colour = shape.clamp(min=0), colour.clamp(min=0)
+    answer = ((object_shape[:, None, :] == shape[..., None]) & (object_colour[:, None, :] == colour[..., None])).any(-1)
+    return torch.stack([shape, colour], dim=-1), answer.float()
 
 
 def frame_labels(
-    labels: dict[str, np.ndarray], resolution: tuple[int, int], device: torch.device
+    labels: dict[str, np.ndarray],
+    resolution: tuple[int, int],
+    device: torch.device,
+    extra_exists: int = 0,
+    generator: torch.Generator | None = None,
 ) -> FrameLabels:
-    """Convert the env's label arrays of one frame into :class:`FrameLabels`."""
+    """Convert the env's label arrays of one frame into :class:`FrameLabels`, with
+    ``extra_exists`` more ``exists`` queries per env drawn by :func:`draw_exists_queries`
+    (training; needs ``generator``)."""
 
     def t(name: str, dtype: torch.dtype) -> torch.Tensor:
         return torch.as_tensor(np.asarray(labels[name]), device=device).to(dtype)
@@ -62,10 +100,16 @@ def frame_labels(
     uv = t("screen_uv", torch.float32)
     uv = (uv / torch.tensor([width, height], dtype=torch.float32, device=device)) - 0.5
     uv = torch.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
+    object_shape, object_colour = t("object_shape", torch.int64), t("object_colour", torch.int64)
+    extra_query = extra_answer = None
+    if extra_exists > 0:
+        if generator is None:
+            raise ValueError("extra exists queries need a generator")
+        extra_query, extra_answer = draw_exists_queries(object_shape, object_colour, extra_exists, generator)
     return FrameLabels(
         n_objects=t("count", torch.int64),
-        object_shape=t("object_shape", torch.int64),
-        object_colour=t("object_colour", torch.int64),
+        object_shape=object_shape,
+        object_colour=object_colour,
         object_position=t("object_position", torch.float32),
         queries=Queries(
             exists=t("exists_query", torch.int64),
@@ -73,6 +117,7 @@ def frame_labels(
             on_top=t("on_top_query", torch.int64),
             below_shape=t("below_shape_query", torch.int64),
             screen=t("screen_query", torch.int64),
+            exists_extra=extra_query,
         ),
         exists_answer=t("exists_answer", torch.float32),
         locate_answer=t("locate_answer", torch.float32),
@@ -80,17 +125,18 @@ def frame_labels(
         below_shape_class=torch.where(below < 0, 0, below + 1),
         screen_uv=uv,
         screen_visible=t("screen_visible", torch.float32),
+        exists_extra_answer=extra_answer,
     )
 
 
 def cat_labels(frames: list[FrameLabels]) -> FrameLabels:
     """Concatenate the labels of several frames along the batch axis (frame-major)."""
-    queries = Queries(*(torch.cat([f.queries[k] for f in frames]) for k in range(len(Queries._fields))))
-    fields = {
-        name: torch.cat([getattr(f, name) for f in frames])
-        for name in FrameLabels._fields
-        if name != "queries"
-    }
+
+    def cat(parts: list[torch.Tensor | None]) -> torch.Tensor | None:
+        return None if any(p is None for p in parts) else torch.cat(parts)  # type: ignore[arg-type]
+
+    queries = Queries(*(cat([f.queries[k] for f in frames]) for k in range(len(Queries._fields))))
+    fields = {name: cat([getattr(f, name) for f in frames]) for name in FrameLabels._fields if name != "queries"}
     return FrameLabels(queries=queries, **fields)
 
 
@@ -142,6 +188,17 @@ def enumerate_loss(out: HeadOutputs, lab: FrameLabels) -> torch.Tensor:
     return per_env + cont
 
 
+def exists_loss(out: HeadOutputs, lab: FrameLabels) -> torch.Tensor:
+    """Per-env BCE [B] of the env's ``exists`` query, averaged with the extra queries' when
+    there are any (each query weighs the same)."""
+    own = F.binary_cross_entropy_with_logits(out.exists, lab.exists_answer, reduction="none")
+    if out.exists_extra is None or lab.exists_extra_answer is None:
+        return own
+    k = out.exists_extra.shape[1]
+    extra = F.binary_cross_entropy_with_logits(out.exists_extra, lab.exists_extra_answer, reduction="none")
+    return (own + k * extra.mean(dim=1)) / (1 + k)
+
+
 def stream_losses(out: HeadOutputs, lab: FrameLabels) -> dict[str, torch.Tensor]:
     """Every stream's per-env loss [B] for one frame, keyed by :data:`STREAMS`."""
     visible = lab.screen_visible
@@ -149,12 +206,11 @@ def stream_losses(out: HeadOutputs, lab: FrameLabels) -> dict[str, torch.Tensor]
     return {
         "enumerate": enumerate_loss(out, lab),
         "count": F.cross_entropy(out.count_logits, lab.n_objects, reduction="none"),
-        "exists": F.binary_cross_entropy_with_logits(out.exists, lab.exists_answer, reduction="none"),
+        "exists": exists_loss(out, lab),
         "locate": (out.locate - lab.locate_answer).abs().sum(dim=1),
         "on_top": F.cross_entropy(out.on_top, lab.on_top_class, reduction="none"),
         "below_shape": F.cross_entropy(out.below_shape, lab.below_shape_class, reduction="none"),
-        "screen": screen_uv
-        + F.binary_cross_entropy_with_logits(out.screen_visible, visible, reduction="none"),
+        "screen": screen_uv + F.binary_cross_entropy_with_logits(out.screen_visible, visible, reduction="none"),
     }
 
 
@@ -187,9 +243,7 @@ def true_objects(labels: dict[str, np.ndarray]) -> list[np.ndarray]:
     for b in range(shape.shape[0]):
         keep = shape[b] >= 0
         out.append(
-            np.concatenate([shape[b, keep, None], colour[b, keep, None], pos[b, keep]], axis=1).astype(
-                np.float64
-            )
+            np.concatenate([shape[b, keep, None], colour[b, keep, None], pos[b, keep]], axis=1).astype(np.float64)
         )
     return out
 

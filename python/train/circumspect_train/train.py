@@ -89,6 +89,8 @@ class Args:
     """Discount of the Monte-Carlo returns."""
     q_coef: float = 1.0
     """Weight of the Q loss next to the supervised loss."""
+    exists_queries: int = 8
+    """Extra ``exists`` questions per env and frame, from the frame's ground-truth objects (0 = the env's only)."""
     eps_start: float = 1.0
     """ε_0 of the ε-greedy schedule."""
     eps_decay: float = 0.9999
@@ -189,12 +191,15 @@ def run_episode(
     action_rng: torch.Generator,
     device: torch.device,
     timer: dict[str, float],
+    extra_exists: int = 0,
 ) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, dict[str, np.ndarray]]:
     """One ε-greedy episode of T frames, keeping the graph for backpropagation through time.
 
     Acting needs only s_i and Q per frame; the stream heads then run once on all T·B
-    embeddings. Returns each stream's losses [T, B], δ [T, B] (with graph), the Q values of
-    the taken actions [B, T−1], and the stream metrics of the last frame ([B] each).
+    embeddings. ``extra_exists`` more ``exists`` questions per env and frame are drawn from
+    ``action_rng`` (``streams.draw_exists_queries``). Returns each stream's losses [T, B],
+    δ [T, B] (with graph), the Q values of the taken actions [B, T−1], and the stream metrics
+    of the last frame ([B] each).
     """
     config = model.config
     obs, labels = obs_labels
@@ -203,7 +208,7 @@ def run_episode(
     frame_labels: list[streams.FrameLabels] = []
     q_taken: list[torch.Tensor] = []
     for i in range(env.steps):
-        frame_labels.append(streams.frame_labels(labels, config.resolution, device))
+        frame_labels.append(streams.frame_labels(labels, config.resolution, device, extra_exists, action_rng))
         s, q, state = net(frame_tensor(obs, config.depth_scale_m, device), state)
         embeddings.append(s)
         if i == env.steps - 1:
@@ -218,9 +223,7 @@ def run_episode(
     out = model.heads(torch.cat(embeddings), lab.queries)
     per_stream = {name: value.view(steps, batch) for name, value in streams.stream_losses(out, lab).items()}
     deltas = torch.stack(list(per_stream.values())).sum(dim=0)
-    metrics = {
-        k: v.reshape(steps, batch)[-1] for k, v in streams.stream_metrics(out, lab, config.resolution).items()
-    }
+    metrics = {k: v.reshape(steps, batch)[-1] for k, v in streams.stream_metrics(out, lab, config.resolution).items()}
     return per_stream, deltas, torch.stack(q_taken, dim=1), metrics
 
 
@@ -286,9 +289,7 @@ def train(args: Args) -> Path:
         kept = []
         if args.resume and metrics_path.is_file():
             kept = [
-                line
-                for line in metrics_path.read_text().splitlines()
-                if json.loads(line)["update"] <= start_update
+                line for line in metrics_path.read_text().splitlines() if json.loads(line)["update"] <= start_update
             ]
         metrics_path.write_text("".join(line + "\n" for line in kept))
         writer.add_text("args", "\n".join(f"{k}: {v}" for k, v in asdict(args).items()), start_update)
@@ -335,7 +336,7 @@ def train(args: Args) -> Path:
             obs_labels = env.reset()
         timer["env"] += time.perf_counter() - t0
         per_stream, deltas, q_taken, last_frame = run_episode(
-            net, model, env, obs_labels, eps, action_rng, device, timer
+            net, model, env, obs_labels, eps, action_rng, device, timer, args.exists_queries
         )
         returns = torch.as_tensor(rl.q_targets(deltas.detach().T.cpu().numpy(), args.gamma), device=device)
         supervised = deltas.mean()
