@@ -426,3 +426,41 @@ def test_demo_quick(tmp_path: Path) -> None:
     summary = read_success_csv(out / "summary.csv")
     assert len(summary) == 1 + 2 * 6
     assert "demo finished" in proc.stdout
+
+
+def test_envs_render_in_the_submitting_thread_unless_the_user_says_otherwise() -> None:
+    code = "import os, circumspect_train.envs; print(os.environ['LP_NUM_THREADS'])"
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    env["PYTHONPATH"] = str(TRAIN_SRC)
+    unset = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert unset.stdout.strip() == "0"
+    kept = subprocess.run(
+        [sys.executable, "-c", code], env=env | {"LP_NUM_THREADS": "2"}, capture_output=True, text=True, check=True
+    )
+    assert kept.stdout.strip() == "2"
+
+
+def test_software_rendering_is_the_same_bytes_for_any_rasteriser_thread_count() -> None:
+    # The training package renders with LP_NUM_THREADS=0; datasets dumped by the CLI use
+    # Mesa's default. Both must give the same frames.
+    code = (
+        "import hashlib, numpy as np, circumspect as cs\n"
+        "cfg = cs.SceneConfig(setup='occluder', resolution=(64, 64))\n"
+        "r = cs.Renderer(); h = hashlib.sha256()\n"
+        "for i in range(3):\n"
+        "    out = r.render(cs.generate_scene(cfg, seed=7, index=i))\n"
+        "    for k in ('rgb', 'depth', 'mask'): h.update(np.ascontiguousarray(out[k]).tobytes())\n"
+        "print(h.hexdigest())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    digests = {
+        threads: subprocess.run(
+            [sys.executable, "-c", code],
+            env=env if threads is None else env | {"LP_NUM_THREADS": threads},
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        for threads in (None, "0", "1")
+    }
+    assert len(set(digests.values())) == 1, digests

@@ -11,8 +11,19 @@ uses the same scene config, hence the same scene distribution. Evaluation uses t
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import torch
+
+# Mesa's software rasteriser (llvmpipe, behind lavapipe and the GL fallback) splits every
+# render pass over LP_NUM_THREADS worker threads, by default one per core. Training runs torch
+# on those same cores, and our passes are small (a 64×64 view per env), so the hand-offs cost
+# more than they bring: rendering in the submitting thread made reset + 13 steps of 16 envs
+# 1.7× faster on the 2-core VM (docs/benchmarks.md, "Training"). Mesa reads the variable
+# when the driver loads, so it must be set before the first env; a value the user set wins.
+# Hardware adapters ignore it.
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 # Load order matters: torch._dynamo (pulled in lazily by every torch.optim optimizer) loads
 # triton's bundled LLVM. Loading it *after* the renderer has opened Mesa's software Vulkan
