@@ -18,7 +18,9 @@ use std::sync::mpsc;
 
 use bytemuck::{Pod, Zeroable};
 use circumspect_scene::rapier3d::glamx::Vec4;
-use circumspect_scene::{Colour, Intrinsics, Mat4, Quat, Scene, Shape, Vec3};
+use circumspect_scene::{
+    Colour, Intrinsics, Mat4, Occluder, Quat, Scene, SceneObject, Shape, Vec3,
+};
 use wgpu::util::DeviceExt;
 
 use crate::error::RenderError;
@@ -152,6 +154,8 @@ pub struct SceneDrawer {
     instances: Vec<InstanceRaw>,
     ground_buffer: Option<wgpu::Buffer>,
     ground_vertices: Vec<Vertex>,
+    /// The ground disk's outline (world frame), cut to each view's frustum per render.
+    ground_ring: Vec<Vec3>,
     pass_views: Vec<u8>,
     /// Radius of each unit-size mesh about its origin.
     unit_radius: [f32; KINDS],
@@ -421,24 +425,40 @@ fn placements(scene: &Scene, unit_radius: &[f32; KINDS]) -> Vec<(usize, Mat4, f3
         .iter()
         .map(|o| {
             let kind = o.shape.index();
-            let world_from_mesh = Mat4::from_scale_rotation_translation(
-                Vec3::splat(o.size_m),
-                Quat::from_array(o.rotation).normalize(),
-                Vec3::from_array(o.position_world),
-            );
-            (kind, world_from_mesh, unit_radius[kind] * o.size_m)
+            (
+                kind,
+                object_world_from_mesh(o).1,
+                unit_radius[kind] * o.size_m,
+            )
         })
         .collect();
     if let Some(occ) = &scene.occluder {
-        let scale = Vec3::from_array(occ.half_extents_m) * 2.0;
-        let world_from_mesh = Mat4::from_scale_rotation_translation(
-            scale,
-            Quat::IDENTITY,
-            Vec3::from_array(occ.position_world),
-        );
+        let (scale, world_from_mesh) = occluder_world_from_mesh(occ);
         out.push((KIND_OCCLUDER, world_from_mesh, 0.5 * scale.length()));
     }
     out
+}
+
+/// An object's rotation and its unit mesh's placement in the world.
+fn object_world_from_mesh(o: &SceneObject) -> (Quat, Mat4) {
+    let rotation = Quat::from_array(o.rotation).normalize();
+    let world_from_mesh = Mat4::from_scale_rotation_translation(
+        Vec3::splat(o.size_m),
+        rotation,
+        Vec3::from_array(o.position_world),
+    );
+    (rotation, world_from_mesh)
+}
+
+/// The occluder's full extents and its unit cube's placement in the world.
+fn occluder_world_from_mesh(occ: &Occluder) -> (Vec3, Mat4) {
+    let scale = Vec3::from_array(occ.half_extents_m) * 2.0;
+    let world_from_mesh = Mat4::from_scale_rotation_translation(
+        scale,
+        Quat::IDENTITY,
+        Vec3::from_array(occ.position_world),
+    );
+    (scale, world_from_mesh)
 }
 
 /// Append the instances of `scene` (objects and occluder, drawn in every view of a pass)
@@ -449,14 +469,8 @@ fn push_scene_instances(scene: &Scene, out: &mut Vec<InstanceRaw>) -> [Range<u32
         let start = out.len() as u32;
         if kind == KIND_OCCLUDER {
             if let Some(occ) = &scene.occluder {
-                let scale = Vec3::from_array(occ.half_extents_m) * 2.0;
-                let world_from_mesh = Mat4::from_scale_rotation_translation(
-                    scale,
-                    Quat::IDENTITY,
-                    Vec3::from_array(occ.position_world),
-                );
                 out.push(instance(
-                    world_from_mesh,
+                    occluder_world_from_mesh(occ).1,
                     light_world,
                     packed_colour(Colour::OCCLUDER_RGB, MASK_OCCLUDER),
                     ALL_VIEWS,
@@ -464,12 +478,7 @@ fn push_scene_instances(scene: &Scene, out: &mut Vec<InstanceRaw>) -> [Range<u32
             }
         } else {
             for o in scene.objects.iter().filter(|o| o.shape.index() == kind) {
-                let rotation = Quat::from_array(o.rotation).normalize();
-                let world_from_mesh = Mat4::from_scale_rotation_translation(
-                    Vec3::splat(o.size_m),
-                    rotation,
-                    Vec3::from_array(o.position_world),
-                );
+                let (rotation, world_from_mesh) = object_world_from_mesh(o);
                 out.push(instance(
                     world_from_mesh,
                     rotation.inverse() * light_world,
@@ -520,14 +529,14 @@ fn nothing_clipped(
 fn push_ground(
     camera_from_world: Mat4,
     planes: &[(Vec3, f32); 5],
+    ground_ring: &[Vec3],
     out: &mut Vec<Vertex>,
 ) -> Range<u32> {
     let start = out.len() as u32;
     let world_from_camera = camera_from_world.inverse();
-    let mut polygon: Vec<Vec3> = Mesh::ground()
-        .vertices
+    let mut polygon: Vec<Vec3> = ground_ring
         .iter()
-        .map(|v| camera_from_world.transform_point3(Vec3::from_array(v.position)))
+        .map(|&p| camera_from_world.transform_point3(p))
         .collect();
     for &(n, d) in planes {
         let mut cut = Vec::with_capacity(polygon.len() + 1);
@@ -650,6 +659,11 @@ impl SceneDrawer {
             instances: Vec::new(),
             ground_buffer: None,
             ground_vertices: Vec::new(),
+            ground_ring: Mesh::ground()
+                .vertices
+                .iter()
+                .map(|v| Vec3::from_array(v.position))
+                .collect(),
             pass_views: Vec::new(),
             unit_radius,
             uniform_stride: PASS_VIEWS_BYTES
@@ -769,6 +783,7 @@ impl SceneDrawer {
                     let vertices = push_ground(
                         camera_from_world_of[r],
                         &ground_planes,
+                        &self.ground_ring,
                         &mut self.ground_vertices,
                     );
                     ground.push((vertices, self.instances.len() as u32));

@@ -155,9 +155,9 @@ def one_hot_query(query: torch.Tensor) -> torch.Tensor:
 class QueryHead(nn.Module):
     """A query stream's head: an MLP on s_i, the query's one-hots, and s_i gated by a learned
     projection of the query (s ⊙ W·q). The gate lets the head pick out the part of the
-    embedding that concerns the named (shape, colour) pair; a concatenation alone has to
-    learn that conjunction in its hidden layer, which a few thousand CPU updates did not
-    manage for ``exists``."""
+    embedding that concerns the named (shape, colour) pair instead of learning that
+    conjunction in its hidden layer. (It did not by itself make ``exists`` beat chance in a
+    few minutes of CPU training; see docs/benchmarks.md.)"""
 
     def __init__(self, embedding: int, hidden: int, out_dim: int) -> None:
         super().__init__()
