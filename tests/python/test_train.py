@@ -24,6 +24,7 @@ torch = pytest.importorskip("torch")
 from circumspect_train import checkpoint, rl, streams  # noqa: E402
 from circumspect_train.model import (  # noqa: E402
     NUM_COLOURS,
+    NUM_PAIRS,
     NUM_SHAPES,
     HeadOutputs,
     Queries,
@@ -127,43 +128,60 @@ def test_q_targets_equal_mc_returns() -> None:
         np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
 
 
-# --- extra exists questions ----------------------------------------------------------
+# --- exists over every pair ---------------------------------------------------------
 
 
-def test_extra_exists_queries_answer_from_the_object_list_and_are_balanced() -> None:
+def test_present_pairs_marks_exactly_the_listed_pairs() -> None:
+    # Env 0 holds pair (0, 0) and a duplicate (2, 5); its padding also maps to index 0 and
+    # must not clear it. Env 1 holds nothing.
+    shape = torch.tensor([[0, 2, 2, -1], [-1, -1, -1, -1]])
+    colour = torch.tensor([[0, 5, 5, -1], [-1, -1, -1, -1]])
+    pairs = streams.present_pairs(shape, colour)
+    assert pairs.shape == (2, NUM_PAIRS)
+    assert pairs[0].nonzero().flatten().tolist() == [0, 2 * NUM_COLOURS + 5]
+    assert pairs[1].sum() == 0
     rng = np.random.default_rng(7)
     _, labels = random_frame(rng, 64, 6)
-    shape, colour = torch.as_tensor(labels["object_shape"]), torch.as_tensor(labels["object_colour"])
-    gen = torch.Generator().manual_seed(3)
-    queries, answers = streams.draw_exists_queries(shape, colour, 50, gen)
-    assert queries.shape == (64, 50, 2) and answers.shape == (64, 50)
-    assert 0 <= int(queries[..., 0].min()) and int(queries[..., 0].max()) < NUM_SHAPES
-    assert 0 <= int(queries[..., 1].min()) and int(queries[..., 1].max()) < NUM_COLOURS
+    pairs = streams.present_pairs(torch.as_tensor(labels["object_shape"]), torch.as_tensor(labels["object_colour"]))
     for b in range(64):
         n = int(labels["count"][b])
-        present = set(zip(labels["object_shape"][b, :n].tolist(), labels["object_colour"][b, :n].tolist(), strict=True))
-        for (qs, qc), a in zip(queries[b].tolist(), answers[b].tolist(), strict=True):
-            assert a == float((qs, qc) in present)
-    # Half name a present object; a few of the uniform draws hit one too.
-    assert 0.5 <= float(answers.mean()) <= 0.65
-    again, _ = streams.draw_exists_queries(shape, colour, 50, torch.Generator().manual_seed(3))
-    assert torch.equal(queries, again)
+        listed = zip(labels["object_shape"][b, :n], labels["object_colour"][b, :n], strict=True)
+        expected = {int(sh) * NUM_COLOURS + int(co) for sh, co in listed}
+        assert set(pairs[b].nonzero().flatten().tolist()) == expected
 
 
-def test_exists_loss_weighs_every_question_the_same() -> None:
+def test_exists_loss_is_own_question_and_balanced_pairs_half_each() -> None:
     rng = np.random.default_rng(8)
     out, labels = random_frame(rng, 5, 4)
     lab = frame_labels_from(labels)._replace(exists_answer=torch.ones(5))
-    own = torch.nn.functional.binary_cross_entropy_with_logits(out.exists, lab.exists_answer, reduction="none")
-    assert torch.allclose(streams.exists_loss(out, lab), own)
-    extra_logits = torch.as_tensor(rng.normal(size=(5, 3)), dtype=torch.float32)
-    extra_answer = torch.as_tensor(rng.integers(0, 2, size=(5, 3)), dtype=torch.float32)
-    out = out._replace(exists_extra=extra_logits)
-    lab = lab._replace(exists_extra_answer=extra_answer)
-    every = torch.cat([out.exists[:, None], extra_logits], dim=1)
-    answers = torch.cat([lab.exists_answer[:, None], extra_answer], dim=1)
-    expected = torch.nn.functional.binary_cross_entropy_with_logits(every, answers, reduction="none").mean(dim=1)
-    assert torch.allclose(streams.exists_loss(out, lab), expected)
+    got = streams.exists_loss(out, lab)
+    bce = torch.nn.functional.binary_cross_entropy_with_logits
+    for b in range(5):
+        own = bce(out.exists[b], torch.tensor(1.0))
+        present = lab.present_pairs[b] > 0.5
+        on_present = bce(out.exists_pairs[b, present], torch.ones(int(present.sum())))
+        on_absent = bce(out.exists_pairs[b, ~present], torch.zeros(int((~present).sum())))
+        assert torch.allclose(got[b], 0.5 * own + 0.25 * (on_present + on_absent))
+    # A scene without objects: absent pairs only.
+    empty = lab._replace(present_pairs=torch.zeros(5, NUM_PAIRS))
+    got = streams.exists_loss(out, empty)
+    absent = bce(out.exists_pairs[0], torch.zeros(NUM_PAIRS))
+    assert torch.allclose(got[0], 0.5 * bce(out.exists[0], torch.tensor(1.0)) + 0.5 * absent)
+
+
+def test_exists_head_answers_the_query_from_its_pair_score() -> None:
+    torch.manual_seed(0)
+    model = SceneModel(model_config("small", embedding=16, head_hidden=8))
+    s = torch.randn(10, 16)
+    query = torch.stack([torch.arange(10) % NUM_SHAPES, (3 * torch.arange(10)) % NUM_COLOURS], dim=1)
+    zeros2 = torch.zeros(10, 2, dtype=torch.int64)
+    out = model.heads(s, Queries(query, zeros2, zeros2, zeros2, zeros2))
+    assert out.exists_pairs.shape == (10, NUM_PAIRS)
+    index = query[:, 0] * NUM_COLOURS + query[:, 1]
+    assert torch.equal(out.exists, out.exists_pairs[torch.arange(10), index])
+    assert torch.allclose(model.exists_head(s, query), out.exists)
+    # Different pairs get different scores: the query matters.
+    assert out.exists_pairs.std(dim=1).min() > 0
 
 
 # --- enumerate stream ----------------------------------------------------------------
@@ -177,6 +195,7 @@ def random_frame(rng: np.random.Generator, batch: int, m: int) -> tuple[HeadOutp
         embedding=t(batch, 8),
         count_logits=t(batch, m + 1),
         exists=t(batch),
+        exists_pairs=t(batch, NUM_PAIRS),
         locate=t(batch, 3),
         on_top=t(batch, 1 + NUM_SHAPES * NUM_COLOURS),
         below_shape=t(batch, 1 + NUM_SHAPES),
@@ -220,6 +239,9 @@ def frame_labels_from(labels: dict) -> streams.FrameLabels:
         below_shape_class=torch.zeros(batch, dtype=torch.int64),
         screen_uv=torch.zeros(batch, 2),
         screen_visible=torch.zeros(batch),
+        present_pairs=streams.present_pairs(
+            torch.as_tensor(labels["object_shape"]), torch.as_tensor(labels["object_colour"])
+        ),
     )
 
 
@@ -388,6 +410,24 @@ def test_resume_continues_the_same_run(tmp_path: Path) -> None:
         assert float(state["step"]) == float(opt_b[index]["step"]) == 4.0
         torch.testing.assert_close(opt_b[index]["exp_avg"], state["exp_avg"], rtol=0, atol=1e-6)
         torch.testing.assert_close(opt_b[index]["exp_avg_sq"], state["exp_avg_sq"], rtol=0, atol=1e-8)
+
+
+def test_env_groups_overlap_gives_the_same_run_every_time(tmp_path: Path) -> None:
+    # Two groups of two envs take turns, the idle group's env stepping in a thread: what
+    # the run learns must not depend on how the threads interleave.
+    torch.set_num_threads(1)
+    runs = [train(tiny_args(tmp_path, run_name=f"g{i}", num_envs=4, env_groups=2, updates=3)) for i in range(2)]
+    summary = json.loads((runs[0] / "train_summary.json").read_text())
+    assert summary["env_groups"] == 2
+    assert 0.0 <= summary["env_time_share"] <= summary["env_busy_share"] + 0.01 < 1.01
+    a, b = (checkpoint.load(r / "checkpoint.pt")["model"] for r in runs)
+    for key, value in a.items():
+        torch.testing.assert_close(b[key], value, rtol=0, atol=0, msg=key)
+    one = checkpoint.load(train(tiny_args(tmp_path, run_name="one", num_envs=4, updates=3)) / "checkpoint.pt")
+    assert any(not torch.equal(one["model"][k], v) for k, v in a.items())  # other scenes, other BN batches
+    for groups, envs in ((3, 4), (2, 2), (0, 4)):
+        with pytest.raises(ValueError, match="env_groups"):
+            train(tiny_args(tmp_path, run_name="bad", num_envs=envs, env_groups=groups))
 
 
 def test_mismatched_checkpoint_raises_checkpoint_error(tmp_path: Path) -> None:

@@ -33,6 +33,9 @@ class BenchArgs:
 
     minutes: float = 5.0
     """Training wall-clock budget."""
+    updates: int = 100_000
+    """Stop after this many updates if the time budget lasts that long (a fixed amount of
+    training whatever the machine's speed)."""
     setup: str = "plain"
     """Scene setup."""
     num_envs: int = 16
@@ -51,6 +54,10 @@ class BenchArgs:
     """Where the run goes."""
     threads: int = 2
     """Torch CPU threads."""
+    exists_weight: float = Args.exists_weight
+    """Weight of the exists stream in the supervised loss (``circumspect-train --exists-weight``)."""
+    env_groups: int = Args.env_groups
+    """Env groups taking turns (``circumspect-train --env-groups``)."""
 
 
 def env_only_episodes_per_s(args: BenchArgs, rounds: int = 5) -> float:
@@ -74,9 +81,10 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     train_args = Args(
         exp_name="bench", runs_dir=args.runs_dir, seed=args.seed, setup=args.setup,
-        resolution=args.resolution, steps=args.steps, num_envs=args.num_envs, updates=100_000,
+        resolution=args.resolution, steps=args.steps, num_envs=args.num_envs, updates=args.updates,
         max_minutes=args.minutes,
-        checkpoint_every=100_000, threads=args.threads,
+        checkpoint_every=100_000, threads=args.threads, exists_weight=args.exists_weight,
+        env_groups=args.env_groups,
     )  # fmt: skip
     run_dir = train(train_args)
     history = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
@@ -119,6 +127,7 @@ def main(argv: list[str] | None = None) -> None:
         "count_chance": float(count_chance),
         "exists_acc_last_frame": res["streams"]["exists_acc"][-1],
         "exists_chance": float(exists_chance),
+        "exists_pairs_acc_last_frame": res["streams"]["exists_pairs_acc"][-1],
         "success_rate_static2": res["success_rate"],
         "streams_static2_last_frame": {k: v[-1] for k, v in res["streams"].items()},
     }
@@ -136,7 +145,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     print(
         f"exists acc (last frame, static+2) {report['exists_acc_last_frame']:.3f}",
-        f"vs chance {exists_chance:.3f}",
+        f"vs chance {exists_chance:.3f};",
+        f"over all (shape, colour) pairs, balanced, {report['exists_pairs_acc_last_frame']:.3f} vs chance 0.500",
     )
     print("success rate (static+2) per frame:", *(f"{v:.3f}" for v in report["success_rate_static2"]))
 

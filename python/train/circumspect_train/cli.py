@@ -43,9 +43,7 @@ def _scalar_type(annotation: Any) -> tuple[type, bool]:
 
 def build_parser(cls: type, description: str) -> argparse.ArgumentParser:
     """An ``ArgumentParser`` with ``--field-name`` for every field of the dataclass ``cls``."""
-    parser = argparse.ArgumentParser(
-        description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
@@ -59,9 +57,7 @@ def build_parser(cls: type, description: str) -> argparse.ArgumentParser:
             elem = typing.get_args(kind)[0]
             parser.add_argument(flag, type=elem, nargs="+", default=default, help=help_text)
         else:
-            parser.add_argument(
-                flag, type=kind, default=default, help=help_text + (" (optional)" if optional else "")
-            )
+            parser.add_argument(flag, type=kind, default=default, help=help_text + (" (optional)" if optional else ""))
     return parser
 
 

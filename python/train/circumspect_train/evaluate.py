@@ -131,9 +131,7 @@ def evaluate_policy(
             lab = streams.frame_labels(labels, model.config.resolution, device)
             s, next_state = model.step(frame_tensor(obs, model.config.depth_scale_m, device), state)
             out = model.heads(s, lab.queries)
-            success[rows, i] = cs.success_rate_batch(
-                streams.enumerated_objects(out), streams.true_objects(labels), tau
-            )
+            success[rows, i] = cs.success_rate_batch(streams.enumerated_objects(out), streams.true_objects(labels), tau)
             deltas[rows, i] = streams.delta(streams.stream_losses(out, lab)).cpu().numpy()
             for name, value in streams.stream_metrics(out, lab, model.config.resolution).items():
                 metrics.setdefault(name, np.zeros_like(success))[rows, i] = value
@@ -145,10 +143,7 @@ def evaluate_policy(
             state = next_state
     with np.errstate(all="ignore"):
         stream_table = {
-            name: [
-                float(v)
-                for v in (np.nanmean(values, axis=0) if np.isfinite(values).any() else values[0] * np.nan)
-            ]
+            name: [float(v) for v in (np.nanmean(values, axis=0) if np.isfinite(values).any() else values[0] * np.nan)]
             for name, values in metrics.items()
         }
     return {
@@ -195,9 +190,7 @@ def format_table(results: dict[str, Any]) -> str:
 def evaluate(args: EvalArgs) -> dict[str, Any]:
     """Evaluate every policy of ``args`` and write the outputs; returns the results dict."""
     torch.set_num_threads(args.threads)
-    device = torch.device(
-        ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
-    )
+    device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device)
     ckpt_path = Path(args.checkpoint)
     payload = checkpoint.load(ckpt_path, map_location=device)
     config = checkpoint.model_config_of(payload)

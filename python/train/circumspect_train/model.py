@@ -18,6 +18,7 @@ from torch import nn
 NUM_SHAPES = 6
 NUM_COLOURS = 8
 QUERY_DIM = NUM_SHAPES + NUM_COLOURS
+NUM_PAIRS = NUM_SHAPES * NUM_COLOURS
 ON_TOP_CLASSES = 1 + NUM_SHAPES * NUM_COLOURS  # none, or one (shape, colour) pair
 BELOW_SHAPE_CLASSES = 1 + NUM_SHAPES  # none, or one shape
 ENUM_OUTPUTS = NUM_SHAPES + NUM_COLOURS + 3 + 1  # shape logits, colour logits, xyz, continue
@@ -46,7 +47,17 @@ class ModelConfig:
     decoder_hidden: int = 128
     """Hidden units of the enumerate head's LSTM decoder."""
     depth_scale_m: float = 3.0
-    """Depth in metres is divided by this before entering the CNN."""
+    """Depth in metres is divided by this before entering the CNN (``envs.frame_tensor``)."""
+    input_mean: tuple[float, float, float, float] = (0.46, 0.46, 0.46, 0.70)
+    """Per-channel (r, g, b, depth) mean subtracted from the frame inside the model."""
+    input_std: tuple[float, float, float, float] = (0.09, 0.09, 0.10, 0.35)
+    """Per-channel std the frame is divided by after that. Frames are mostly grey ground, so
+    raw colour varies by only ≈ 0.07–0.11; without this the CNN learnt colour slowly
+    (docs/benchmarks.md, "Training"). Defaults are the statistics of both setups at 64²."""
+    pooled_features: bool = True
+    """Add each of the last three conv layers' channel-wise global max to the flattened
+    CNN output: position-free "is there such a patch anywhere" features for the questions
+    about what the scene holds."""
 
 
 PRESETS: dict[str, ModelConfig] = {
@@ -88,7 +99,9 @@ def config_from_dict(data: dict[str, Any]) -> ModelConfig:
     """Inverse of :func:`config_to_dict`."""
     data = dict(data)
     data["resolution"] = tuple(data["resolution"])
-    data["cnn_channels"] = tuple(data["cnn_channels"])
+    for key in ("cnn_channels", "input_mean", "input_std"):
+        if key in data:
+            data[key] = tuple(data[key])
     return ModelConfig(**data)
 
 
@@ -101,6 +114,8 @@ class HeadOutputs(NamedTuple):
     """[B, M+1] logits over 0..M objects."""
     exists: torch.Tensor
     """[B] logit that the queried object is present."""
+    exists_pairs: torch.Tensor
+    """[B, S·C] logit that each (shape, colour) pair is present, pair index shape·C + colour."""
     locate: torch.Tensor
     """[B, 3] position of the queried object, camera-base frame, metres."""
     on_top: torch.Tensor
@@ -121,8 +136,6 @@ class HeadOutputs(NamedTuple):
     """[B, M] per decoder step logit that step k emits an object."""
     q: torch.Tensor
     """[B, A] Q value of each action."""
-    exists_extra: torch.Tensor | None = None
-    """[B, K] logits of the extra ``exists`` queries (training only; see ``Queries``)."""
 
 
 class Queries(NamedTuple):
@@ -133,9 +146,6 @@ class Queries(NamedTuple):
     on_top: torch.Tensor
     below_shape: torch.Tensor
     screen: torch.Tensor
-    exists_extra: torch.Tensor | None = None
-    """[B, K, 2] extra ``exists`` queries drawn in training from the frame's ground-truth
-    object list (``streams.draw_exists_queries``); None = the env's query only."""
 
 
 LstmState = tuple[torch.Tensor, torch.Tensor]
@@ -152,12 +162,16 @@ def one_hot_query(query: torch.Tensor) -> torch.Tensor:
     return torch.cat([shape, colour], dim=1).float()
 
 
+def pair_index(query: torch.Tensor) -> torch.Tensor:
+    """[B, 2] (shape, colour) indices → [B] pair index shape·C + colour."""
+    return query[:, 0].clamp(min=0) * NUM_COLOURS + query[:, 1].clamp(min=0)
+
+
 class QueryHead(nn.Module):
     """A query stream's head: an MLP on s_i, the query's one-hots, and s_i gated by a learned
     projection of the query (s ⊙ W·q). The gate lets the head pick out the part of the
     embedding that concerns the named (shape, colour) pair instead of learning that
-    conjunction in its hidden layer. (It did not by itself make ``exists`` beat chance in a
-    few minutes of CPU training; see docs/benchmarks.md.)"""
+    conjunction in its hidden layer."""
 
     def __init__(self, embedding: int, hidden: int, out_dim: int) -> None:
         super().__init__()
@@ -167,6 +181,32 @@ class QueryHead(nn.Module):
     def forward(self, s: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
         q = one_hot_query(query)
         return self.mlp(torch.cat([s, q, s * self.gate(q)], dim=1))
+
+
+class PairScoreHead(nn.Module):
+    """The ``exists`` head: the dot product of an MLP of s_i with a learned vector of the
+    queried (shape, colour) pair, plus that pair's bias.
+
+    The query enters only through its pair's vector, so one matrix product scores every pair
+    at once (:meth:`all_pairs`): training asks about all S·C pairs at every frame for the
+    cost of one question (``streams.exists_loss``). Presence of a pair is a conjunction of
+    shape and colour, which a pair vector states directly; the one-hot MLP of
+    :class:`QueryHead` had to learn it, and with one question per episode it did not.
+    """
+
+    def __init__(self, embedding: int, hidden: int) -> None:
+        super().__init__()
+        self.scene = _mlp(embedding, hidden, hidden)
+        self.pairs = nn.Parameter(torch.randn(NUM_PAIRS, hidden) * hidden**-0.5)
+        self.bias = nn.Parameter(torch.zeros(NUM_PAIRS))
+
+    def all_pairs(self, s: torch.Tensor) -> torch.Tensor:
+        """[N, E] → [N, S·C] logit of every pair."""
+        return self.scene(s) @ self.pairs.T + self.bias
+
+    def forward(self, s: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
+        """[N, E], [N, 2] → [N] logit of the queried pair."""
+        return self.all_pairs(s).gather(1, pair_index(query)[:, None]).squeeze(1)
 
 
 class EnumerateDecoder(nn.Module):
@@ -193,6 +233,32 @@ class EnumerateDecoder(nn.Module):
         return torch.stack(outputs, dim=1)
 
 
+class FrameEncoder(nn.Module):
+    """The 5-layer CNN: stride-2 3×3 convolutions with LeakyReLU on the normalised RGB-D frame,
+    flattened, plus (``pooled_features``) the global channel maxima of the last three layers."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.tensor(config.input_mean).view(1, 4, 1, 1))
+        self.register_buffer("std", torch.tensor(config.input_std).view(1, 4, 1, 1))
+        self.pooled = config.pooled_features
+        convs, in_channels = [], 4
+        for out_channels in config.cnn_channels:
+            convs.append(nn.Conv2d(in_channels, out_channels, 3, stride=2, padding=1))
+            in_channels = out_channels
+        self.convs = nn.ModuleList(convs)
+
+    def forward(self, frame: torch.Tensor) -> torch.Tensor:
+        """[B, 4, H, W] → [B, features]."""
+        x = (frame - self.mean) / self.std
+        pooled = []
+        for i, conv in enumerate(self.convs):
+            x = nn.functional.leaky_relu(conv(x), 0.1)
+            if self.pooled and i >= len(self.convs) - 3:
+                pooled.append(x.amax(dim=(2, 3)))
+        return torch.cat([x.flatten(1), *pooled], dim=1)
+
+
 class SceneModel(nn.Module):
     """5-layer CNN → 1 LSTM layer → BN, 4 FC layers, BN → s_i → seven stream heads and Q."""
 
@@ -200,12 +266,7 @@ class SceneModel(nn.Module):
         super().__init__()
         self.config = config
         width, height = config.resolution
-        layers: list[nn.Module] = []
-        in_channels = 4
-        for out_channels in config.cnn_channels:
-            layers += [nn.Conv2d(in_channels, out_channels, 3, stride=2, padding=1), nn.LeakyReLU(0.1)]
-            in_channels = out_channels
-        self.cnn = nn.Sequential(*layers, nn.Flatten())
+        self.cnn = FrameEncoder(config)
         with torch.no_grad():
             cnn_features = self.cnn(torch.zeros(1, 4, height, width)).shape[1]
         self.lstm = nn.LSTMCell(cnn_features, config.lstm_hidden)
@@ -218,7 +279,7 @@ class SceneModel(nn.Module):
 
         e, hh, m = config.embedding, config.head_hidden, config.max_objects
         self.count_head = _mlp(e, hh, m + 1)
-        self.exists_head = QueryHead(e, hh, 1)
+        self.exists_head = PairScoreHead(e, hh)
         self.locate_head = QueryHead(e, hh, 3)
         self.on_top_head = QueryHead(e, hh, ON_TOP_CLASSES)
         self.below_shape_head = QueryHead(e, hh, BELOW_SHAPE_CLASSES)
@@ -237,15 +298,12 @@ class SceneModel(nn.Module):
 
         screen = self.screen_head(s, queries.screen)
         enum = self.enumerate_head(s)
-        exists_extra = None
-        if queries.exists_extra is not None:
-            k = queries.exists_extra.shape[1]
-            flat = self.exists_head(s.repeat_interleave(k, dim=0), queries.exists_extra.reshape(-1, 2))
-            exists_extra = flat.view(-1, k)
+        exists_pairs = self.exists_head.all_pairs(s)
         return HeadOutputs(
             embedding=s,
             count_logits=self.count_head(s),
-            exists=self.exists_head(s, queries.exists).squeeze(1),
+            exists=exists_pairs.gather(1, pair_index(queries.exists)[:, None]).squeeze(1),
+            exists_pairs=exists_pairs,
             locate=self.locate_head(s, queries.locate),
             on_top=self.on_top_head(s, queries.on_top),
             below_shape=self.below_shape_head(s, queries.below_shape),
@@ -256,7 +314,6 @@ class SceneModel(nn.Module):
             enum_position=enum[..., NUM_SHAPES + NUM_COLOURS : NUM_SHAPES + NUM_COLOURS + 3],
             enum_continue=enum[..., -1],
             q=self.q_head(s),
-            exists_extra=exists_extra,
         )
 
     def use_batch_statistics(self) -> None:

@@ -16,7 +16,7 @@ import torch
 from torch.nn import functional as F
 
 import circumspect as cs
-from circumspect_train.model import NUM_COLOURS, NUM_SHAPES, HeadOutputs, Queries
+from circumspect_train.model import NUM_COLOURS, NUM_PAIRS, HeadOutputs, Queries
 
 STREAMS = ("enumerate", "count", "exists", "locate", "on_top", "below_shape", "screen")
 
@@ -45,50 +45,21 @@ class FrameLabels(NamedTuple):
     """[B, 2] float, (u/W − 0.5, v/H − 0.5); 0 where not finite."""
     screen_visible: torch.Tensor
     """[B] float 0/1."""
-    exists_extra_answer: torch.Tensor | None = None
-    """[B, K] float 0/1 answers of ``queries.exists_extra`` (None without extra queries)."""
+    present_pairs: torch.Tensor
+    """[B, S·C] float 0/1: which (shape, colour) pairs the scene holds (:func:`present_pairs`)."""
 
 
-def draw_exists_queries(
-    object_shape: torch.Tensor, object_colour: torch.Tensor, k: int, generator: torch.Generator
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``k`` more ``exists`` queries per env from its ground-truth object list ([B, M], -1
-    padding): each names one of the env's objects with probability ½, else a uniform
-    (shape, colour) pair, and its answer is whether the list holds that pair. Returns
-    queries [B, k, 2] int64 and answers [B, k] float.
-
-    The env asks one ``exists`` question per episode; that is 16 answers per update, too few
-    for a small model to learn the (shape, colour) conjunction in minutes of CPU training.
-    These extra questions come from the same ground truth, so they add supervision, not
-    information the stream would not have.
-    """
-    batch, _ = object_shape.shape
-    dev = object_shape.device
-
-    def uniform(shape: tuple[int, int], high: int | torch.Tensor) -> torch.Tensor:
-        return (torch.rand(shape, generator=generator).to(dev) * high).long()
-
-    n = (object_shape >= 0).sum(dim=1).clamp(min=1)
-    pick = uniform((batch, k), n[:, None]).clamp(max=object_shape.shape[1] - 1)
-    present = torch.rand((batch, k), generator=generator).to(dev) < 0.5
-    shape = torch.where(present, object_shape.gather(1, pick), uniform((batch, k), NUM_SHAPES))
-    colour = torch.where(present, object_colour.gather(1, pick), uniform((batch, k), NUM_COLOURS))
-    # A scene with no objects has only -1 padding: ask about pair (0, 0), answer no.
-    shape, colour = shape.clamp(min=0), colour.clamp(min=0)
-    answer = ((object_shape[:, None, :] == shape[..., None]) & (object_colour[:, None, :] == colour[..., None])).any(-1)
-    return torch.stack([shape, colour], dim=-1), answer.float()
+def present_pairs(object_shape: torch.Tensor, object_colour: torch.Tensor) -> torch.Tensor:
+    """[B, M] shape and colour indices (-1 padding) → [B, S·C] float: 1 where the scene holds an
+    object of that (shape, colour) pair (index shape·C + colour), else 0."""
+    valid = (object_shape >= 0).float()
+    index = object_shape.clamp(min=0) * NUM_COLOURS + object_colour.clamp(min=0)
+    pairs = torch.zeros(object_shape.shape[0], NUM_PAIRS, device=object_shape.device)
+    return pairs.scatter_add_(1, index, valid).clamp_(max=1.0)
 
 
-def frame_labels(
-    labels: dict[str, np.ndarray],
-    resolution: tuple[int, int],
-    device: torch.device,
-    extra_exists: int = 0,
-    generator: torch.Generator | None = None,
-) -> FrameLabels:
-    """Convert the env's label arrays of one frame into :class:`FrameLabels`, with
-    ``extra_exists`` more ``exists`` queries per env drawn by :func:`draw_exists_queries`
-    (training; needs ``generator``)."""
+def frame_labels(labels: dict[str, np.ndarray], resolution: tuple[int, int], device: torch.device) -> FrameLabels:
+    """Convert the env's label arrays of one frame into :class:`FrameLabels`."""
 
     def t(name: str, dtype: torch.dtype) -> torch.Tensor:
         return torch.as_tensor(np.asarray(labels[name]), device=device).to(dtype)
@@ -101,11 +72,6 @@ def frame_labels(
     uv = (uv / torch.tensor([width, height], dtype=torch.float32, device=device)) - 0.5
     uv = torch.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
     object_shape, object_colour = t("object_shape", torch.int64), t("object_colour", torch.int64)
-    extra_query = extra_answer = None
-    if extra_exists > 0:
-        if generator is None:
-            raise ValueError("extra exists queries need a generator")
-        extra_query, extra_answer = draw_exists_queries(object_shape, object_colour, extra_exists, generator)
     return FrameLabels(
         n_objects=t("count", torch.int64),
         object_shape=object_shape,
@@ -117,7 +83,6 @@ def frame_labels(
             on_top=t("on_top_query", torch.int64),
             below_shape=t("below_shape_query", torch.int64),
             screen=t("screen_query", torch.int64),
-            exists_extra=extra_query,
         ),
         exists_answer=t("exists_answer", torch.float32),
         locate_answer=t("locate_answer", torch.float32),
@@ -125,7 +90,7 @@ def frame_labels(
         below_shape_class=torch.where(below < 0, 0, below + 1),
         screen_uv=uv,
         screen_visible=t("screen_visible", torch.float32),
-        exists_extra_answer=extra_answer,
+        present_pairs=present_pairs(object_shape, object_colour),
     )
 
 
@@ -188,15 +153,30 @@ def enumerate_loss(out: HeadOutputs, lab: FrameLabels) -> torch.Tensor:
     return per_env + cont
 
 
+def balanced_pair_mean(values: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    """Per env [B]: the mean of ``values`` [B, S·C] over present pairs and the mean over
+    absent pairs, averaged (each half weighs ½); an env with no objects has absent pairs only."""
+    n_present = present.sum(dim=1)
+    n_absent = present.shape[1] - n_present
+    on_present = (values * present).sum(dim=1) / n_present.clamp(min=1)
+    on_absent = (values * (1 - present)).sum(dim=1) / n_absent.clamp(min=1)
+    return torch.where(n_present > 0, 0.5 * (on_present + on_absent), on_absent)
+
+
 def exists_loss(out: HeadOutputs, lab: FrameLabels) -> torch.Tensor:
-    """Per-env BCE [B] of the env's ``exists`` query, averaged with the extra queries' when
-    there are any (each query weighs the same)."""
+    """Per-env ``exists`` loss [B]: the mean of (1) the BCE of the env's own question and (2) the
+    BCE over every (shape, colour) pair, present and absent pairs weighing half each
+    (:func:`balanced_pair_mean`), the balance of the env's own questions.
+
+    The env asks one question per episode. With only that, 16 answers per update, the small
+    model's exists loss stayed at ln 2 and its scene embedding held no colour at all (a
+    probe on it did not beat chance); the enumerate stream does not teach colour either
+    while its position matching is still poor. All pairs come from the same ground truth,
+    so they add supervision, not information the stream would not have.
+    """
     own = F.binary_cross_entropy_with_logits(out.exists, lab.exists_answer, reduction="none")
-    if out.exists_extra is None or lab.exists_extra_answer is None:
-        return own
-    k = out.exists_extra.shape[1]
-    extra = F.binary_cross_entropy_with_logits(out.exists_extra, lab.exists_extra_answer, reduction="none")
-    return (own + k * extra.mean(dim=1)) / (1 + k)
+    pairs = F.binary_cross_entropy_with_logits(out.exists_pairs, lab.present_pairs, reduction="none")
+    return 0.5 * (own + balanced_pair_mean(pairs, lab.present_pairs))
 
 
 def stream_losses(out: HeadOutputs, lab: FrameLabels) -> dict[str, torch.Tensor]:
@@ -260,6 +240,9 @@ def stream_metrics(out: HeadOutputs, lab: FrameLabels, resolution: tuple[int, in
         metrics = {
             "count_acc": out.count_logits.argmax(dim=1) == lab.n_objects,
             "exists_acc": (out.exists > 0) == (lab.exists_answer > 0.5),
+            "exists_pairs_acc": balanced_pair_mean(
+                ((out.exists_pairs > 0) == (lab.present_pairs > 0.5)).float(), lab.present_pairs
+            ),
             "locate_err_m": (out.locate - lab.locate_answer).norm(dim=1),
             "on_top_acc": out.on_top.argmax(dim=1) == lab.on_top_class,
             "below_shape_acc": out.below_shape.argmax(dim=1) == lab.below_shape_class,

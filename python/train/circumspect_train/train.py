@@ -4,8 +4,9 @@ Each update runs one batch of ``num_envs`` episodes of T = ``steps`` frames. At 
 the model sees the current RGB-D image, every stream's per-env loss is computed and summed
 into δ[b, i], and the next move is chosen ε-greedily from the Q head. After the episode the
 Monte-Carlo returns of the rewards r_i = δ_i − δ_{i+1} (``circumspect.mc_returns``) are the
-Q targets; the supervised loss (mean δ) and the Q loss are minimised together, with
-backpropagation through time over the whole episode.
+Q targets; the supervised loss (mean δ, with the ``exists`` stream weighted ``exists_weight``)
+and the Q loss are minimised together, with backpropagation through time over the whole
+episode.
 
 Run ``circumspect-train --help`` for the flags; ``torchrun --nproc-per-node N -m
 circumspect_train.train ...`` trains with DistributedDataParallel (gloo on CPU, nccl on CUDA).
@@ -17,6 +18,7 @@ import json
 import os
 import random
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -59,6 +61,11 @@ class Args:
     """Frames per episode (T)."""
     num_envs: int = 16
     """Episodes per batch per rank (at least 2: batchnorm needs a batch)."""
+    env_groups: int = 1
+    """Split each batch into this many env groups that take turns: while the model acts on
+    one group, the previous group's env step (scene rendering) runs in a background thread.
+    Each group is one forward pass, so batchnorm normalises over num_envs / env_groups envs.
+    1 = one env, no overlap. A dataset source always uses 1."""
     updates: int = 500
     """Training updates; each runs one batch of episodes per rank."""
     max_minutes: float | None = None
@@ -89,8 +96,10 @@ class Args:
     """Discount of the Monte-Carlo returns."""
     q_coef: float = 1.0
     """Weight of the Q loss next to the supervised loss."""
-    exists_queries: int = 8
-    """Extra ``exists`` questions per env and frame, from the frame's ground-truth objects (0 = the env's only)."""
+    exists_weight: float = 25.0
+    """Weight of the ``exists`` stream in the supervised loss; the others weigh 1. (δ, whose
+    drops are the rewards, stays the plain sum.) At 1 its gradient is drowned by the larger
+    losses and the small model did not learn it in minutes (docs/benchmarks.md, "Training")."""
     eps_start: float = 1.0
     """ε_0 of the ε-greedy schedule."""
     eps_decay: float = 0.9999
@@ -182,43 +191,74 @@ def set_rng_states(states: dict[str, Any], action_rng: torch.Generator) -> None:
     action_rng.set_state(states["action"])
 
 
+def timed_step(env: cs.BatchEnv, actions: np.ndarray) -> tuple[tuple[Any, Any], float]:
+    """``env.step(actions)`` and its wall time in seconds (run in the env thread)."""
+    t0 = time.perf_counter()
+    result = env.step(actions)
+    return result, time.perf_counter() - t0
+
+
 def run_episode(
     net: torch.nn.Module,
     model: SceneModel,
-    env: cs.BatchEnv,
-    obs_labels: tuple[dict[str, Any], dict[str, Any]],
+    envs: list[cs.BatchEnv],
+    obs_labels: list[tuple[dict[str, Any], dict[str, Any]]],
     eps: float,
     action_rng: torch.Generator,
     device: torch.device,
     timer: dict[str, float],
-    extra_exists: int = 0,
+    pool: ThreadPoolExecutor | None = None,
 ) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, dict[str, np.ndarray]]:
-    """One ε-greedy episode of T frames, keeping the graph for backpropagation through time.
+    """One ε-greedy episode of T frames over the env groups ``envs``, keeping the graph for
+    backpropagation through time.
+
+    At each frame the model acts on the groups in turn; with a ``pool`` (one worker thread),
+    a group's env step runs there while the model acts on the next group, so rendering
+    overlaps model compute (the env releases the GIL). Results do not depend on thread
+    timing: every group's actions are drawn in the same order either way. ``timer["env"]``
+    gains the time the model waited for envs, ``timer["env_busy"]`` the envs' own wall time.
 
     Acting needs only s_i and Q per frame; the stream heads then run once on all T·B
-    embeddings. ``extra_exists`` more ``exists`` questions per env and frame are drawn from
-    ``action_rng`` (``streams.draw_exists_queries``). Returns each stream's losses [T, B],
-    δ [T, B] (with graph), the Q values of the taken actions [B, T−1], and the stream metrics
-    of the last frame ([B] each).
+    embeddings. Returns each stream's losses [T, B], δ [T, B] (with graph), the Q values of
+    the taken actions [B, T−1], and the stream metrics of the last frame ([B] each). Env b
+    of group g is row g·(B / groups) + b.
     """
     config = model.config
-    obs, labels = obs_labels
-    state = None
+    steps = envs[0].steps
+    current = list(obs_labels)
+    pending: list[Future[tuple[tuple[Any, Any], float]] | None] = [None] * len(envs)
+    states: list[Any] = [None] * len(envs)
     embeddings: list[torch.Tensor] = []
     frame_labels: list[streams.FrameLabels] = []
     q_taken: list[torch.Tensor] = []
-    for i in range(env.steps):
-        frame_labels.append(streams.frame_labels(labels, config.resolution, device, extra_exists, action_rng))
-        s, q, state = net(frame_tensor(obs, config.depth_scale_m, device), state)
-        embeddings.append(s)
-        if i == env.steps - 1:
-            break
-        actions = rl.epsilon_greedy(q, eps, action_rng)
-        q_taken.append(q.gather(1, actions.to(device)[:, None]).squeeze(1))
-        t0 = time.perf_counter()
-        obs, labels = env.step(actions.numpy())
-        timer["env"] += time.perf_counter() - t0
-    steps, batch = len(embeddings), embeddings[0].shape[0]
+    for i in range(steps):
+        group_s, group_labels, group_q = [], [], []
+        for g, env in enumerate(envs):
+            future = pending[g]
+            if future is not None:
+                t0 = time.perf_counter()
+                current[g], busy = future.result()
+                timer["env"] += time.perf_counter() - t0
+                timer["env_busy"] += busy
+            obs, labels = current[g]
+            group_labels.append(streams.frame_labels(labels, config.resolution, device))
+            s, q, states[g] = net(frame_tensor(obs, config.depth_scale_m, device), states[g])
+            group_s.append(s)
+            if i == steps - 1:
+                continue
+            actions = rl.epsilon_greedy(q, eps, action_rng)
+            group_q.append(q.gather(1, actions.to(device)[:, None]).squeeze(1))
+            if pool is not None:
+                pending[g] = pool.submit(timed_step, env, actions.numpy())
+            else:
+                current[g], busy = timed_step(env, actions.numpy())
+                timer["env"] += busy
+                timer["env_busy"] += busy
+        embeddings.append(torch.cat(group_s))
+        frame_labels.append(streams.cat_labels(group_labels))
+        if group_q:
+            q_taken.append(torch.cat(group_q))
+    batch = embeddings[0].shape[0]
     lab = streams.cat_labels(frame_labels)
     out = model.heads(torch.cat(embeddings), lab.queries)
     per_stream = {name: value.view(steps, batch) for name, value in streams.stream_losses(out, lab).items()}
@@ -250,19 +290,34 @@ def train(args: Args) -> Path:
     torch.backends.cudnn.deterministic = args.torch_deterministic
     action_rng = torch.Generator().manual_seed(args.seed * 1000 + ranks.rank)
 
-    env = make_env(
-        setup=args.setup,
-        num_envs=args.num_envs,
-        steps=args.steps,
-        resolution=args.resolution,
-        min_objects=args.min_objects,
-        max_objects=args.max_objects,
-        seed=scene_seed(args.seed, 0, ranks.rank, ranks.world_size) if args.source == "live" else args.seed,
-        split="train",
-        source=args.source,
-        backend=args.backend,
-    )
-    config = model_config_from_args(args, env.n_actions)
+    groups = args.env_groups if args.source == "live" else 1
+    if groups < 1 or args.num_envs % groups or args.num_envs // groups < 2:
+        raise ValueError(
+            f"env_groups must divide num_envs into groups of at least 2 envs (batchnorm), "
+            f"got num_envs={args.num_envs}, env_groups={args.env_groups}"
+        )
+    envs = [
+        make_env(
+            setup=args.setup,
+            num_envs=args.num_envs // groups,
+            steps=args.steps,
+            resolution=args.resolution,
+            min_objects=args.min_objects,
+            max_objects=args.max_objects,
+            seed=args.seed,
+            split="train",
+            source=args.source,
+            backend=args.backend,
+        )
+        for _ in range(groups)
+    ]
+
+    def batch_seed(update: int, group: int) -> int:
+        # Group g of rank r is slot r·G + g of G·world_size: every (update, rank, group)
+        # gets its own scenes, and with one group this is the rank's seed as before.
+        return scene_seed(args.seed, update, ranks.rank * groups + group, ranks.world_size * groups)
+
+    config = model_config_from_args(args, envs[0].n_actions)
     model = SceneModel(config).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
     start_update = 0
@@ -276,7 +331,7 @@ def train(args: Args) -> Path:
         if ranks.world_size > 1:
             raise ValueError("distributed training needs source='live' (a dataset has one scene sequence)")
         for _ in range(start_update):  # a resumed run continues after the scenes it has seen
-            env.reset()
+            envs[0].reset()
     net: torch.nn.Module = model
     if ranks.world_size > 1:
         net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -311,7 +366,8 @@ def train(args: Args) -> Path:
             }
             checkpoint.save(ckpt_path, model, config, optimizer, state)
 
-    timer = {"env": 0.0, "total": 0.0}
+    timer = {"env": 0.0, "env_busy": 0.0, "total": 0.0}
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="env") if groups > 1 else None
     started = time.perf_counter()
     bar = tqdm(
         range(start_update, args.updates),
@@ -327,19 +383,20 @@ def train(args: Args) -> Path:
             break
         model.train()
         t_update = time.perf_counter()
-        env_before = timer["env"]
+        env_before, busy_before = timer["env"], timer["env_busy"]
         eps = rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor)
         t0 = time.perf_counter()
         if args.source == "live":
-            obs_labels = env.reset(seed=scene_seed(args.seed, update, ranks.rank, ranks.world_size))
+            obs_labels = [env.reset(seed=batch_seed(update, g)) for g, env in enumerate(envs)]
         else:  # a dataset holds one seed's scenes: walk them in order
-            obs_labels = env.reset()
+            obs_labels = [envs[0].reset()]
         timer["env"] += time.perf_counter() - t0
+        timer["env_busy"] += time.perf_counter() - t0
         per_stream, deltas, q_taken, last_frame = run_episode(
-            net, model, env, obs_labels, eps, action_rng, device, timer, args.exists_queries
+            net, model, envs, obs_labels, eps, action_rng, device, timer, pool
         )
         returns = torch.as_tensor(rl.q_targets(deltas.detach().T.cpu().numpy(), args.gamma), device=device)
-        supervised = deltas.mean()
+        supervised = deltas.mean() + (args.exists_weight - 1.0) * per_stream["exists"].mean()
         q_loss = rl.q_loss(q_taken, returns)
         loss = supervised + args.q_coef * q_loss
         optimizer.zero_grad(set_to_none=True)
@@ -365,8 +422,10 @@ def train(args: Args) -> Path:
                 "charts/return_mean": returns.mean().item(),
                 "charts/episodes_per_s": args.num_envs * ranks.world_size / dt,
                 "charts/env_time_share": (timer["env"] - env_before) / dt,
+                "charts/env_busy_share": (timer["env_busy"] - busy_before) / dt,
                 "charts/train_count_acc_last_frame": float(last_frame["count_acc"].mean()),
                 "charts/train_exists_acc_last_frame": float(last_frame["exists_acc"].mean()),
+                "charts/train_exists_pairs_acc_last_frame": float(last_frame["exists_pairs_acc"].mean()),
             }
             for key, value in scalars.items():
                 writer.add_scalar(key, value, done)
@@ -380,6 +439,8 @@ def train(args: Args) -> Path:
     if update < args.updates:  # stopped by max_minutes
         save(update)
     bar.close()
+    if pool is not None:
+        pool.shutdown()
 
     in_sync = True
     if ranks.world_size > 1:
@@ -395,6 +456,8 @@ def train(args: Args) -> Path:
             "seconds": timer["total"],
             "episodes_per_s": episodes / timer["total"] if timer["total"] else 0.0,
             "env_time_share": timer["env"] / timer["total"] if timer["total"] else 0.0,
+            "env_busy_share": timer["env_busy"] / timer["total"] if timer["total"] else 0.0,
+            "env_groups": groups,
             "world_size": ranks.world_size,
             "ranks_in_sync": in_sync,
             "device": str(device),
