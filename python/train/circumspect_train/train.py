@@ -65,7 +65,9 @@ class Args:
     """Split each batch into this many env groups that take turns: while the model acts on
     one group, the previous group's env step (scene rendering) runs in a background thread.
     Each group is one forward pass, so batchnorm normalises over num_envs / env_groups envs.
-    1 = one env, no overlap. A dataset source always uses 1."""
+    1 = one env, no overlap. A dataset source always uses 1. On a 2-core CPU it only pays
+    with ``--threads 1`` (the env thread needs a core of its own), and is then slower than
+    the default (docs/benchmarks.md, "Training")."""
     updates: int = 500
     """Training updates; each runs one batch of episodes per rank."""
     max_minutes: float | None = None
