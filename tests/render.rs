@@ -6,7 +6,7 @@ use std::sync::{Mutex, OnceLock};
 
 use circumspect_render::{
     visible_pixels, Backend, DepthNoise, Frames, RenderError, RenderRequest, Renderer,
-    GROUND_RADIUS_M, MASK_GROUND, MASK_OCCLUDER, MAX_OBJECTS,
+    GROUND_RADIUS_M, LANES_ENV, MASK_GROUND, MASK_OCCLUDER, MAX_LANES, MAX_OBJECTS,
 };
 use circumspect_scene::parry::query::Ray;
 use circumspect_scene::{
@@ -20,7 +20,11 @@ fn shared_renderer() -> &'static Mutex<Renderer> {
     RENDERER.get_or_init(|| {
         let renderer =
             Renderer::new(Backend::Auto).expect("no graphics adapter: install mesa-vulkan-drivers");
-        eprintln!("render tests run on {:?}", renderer.adapter_info());
+        eprintln!(
+            "render tests run on {:?}, {} lane(s)",
+            renderer.adapter_info(),
+            renderer.lanes()
+        );
         Mutex::new(renderer)
     })
 }
@@ -292,6 +296,26 @@ fn same_input_gives_identical_bytes_on_same_and_fresh_renderer() {
 }
 
 #[test]
+fn software_adapters_draw_on_one_lane_per_core() {
+    if std::env::var(LANES_ENV).is_ok() {
+        eprintln!("skipped: {LANES_ENV} is set, so the lane count is the user's");
+        return;
+    }
+    let renderer = shared_renderer()
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    let expected = if renderer.adapter_info().software {
+        cores.min(MAX_LANES)
+    } else {
+        1
+    };
+    assert_eq!(renderer.lanes(), expected);
+}
+
+/// With more than one lane (a software adapter on a multi-core machine) the 40 views below
+/// are split over devices; the bytes must still match lone renders.
+#[test]
 fn batched_render_equals_one_view_per_call() {
     let mut batch_scenes = Vec::new();
     for setup in [Setup::Plain, Setup::Occluder] {
@@ -518,6 +542,18 @@ fn bad_input_gives_render_errors_not_panics() {
         renderer.render(&rig.intrinsics, &[good, nan_pose]),
         Err(RenderError::InvalidPose { request: 1, .. })
     ));
+    // In a batch split over lanes, the index is still the batch's: the bad pose sits in
+    // the last lane's run whatever the lane count.
+    let mut long = vec![good; 11];
+    long.push(nan_pose);
+    assert!(
+        matches!(
+            renderer.render(&rig.intrinsics, &long),
+            Err(RenderError::InvalidPose { request: 11, .. })
+        ),
+        "lanes: {}",
+        renderer.lanes()
+    );
     let singular = RenderRequest {
         world_from_camera: Mat4::ZERO,
         ..good

@@ -80,7 +80,7 @@ fn scene_kind(e: &SceneError) -> Kind {
 
 fn render_kind(e: &RenderError) -> Kind {
     match e {
-        RenderError::UnknownBackend { .. } => Kind::Input,
+        RenderError::UnknownBackend { .. } | RenderError::InvalidSetting { .. } => Kind::Input,
         RenderError::NoAdapter { .. } | RenderError::RequestDevice { .. } => Kind::Adapter,
         RenderError::EmptyRequest
         | RenderError::InvalidIntrinsics { .. }

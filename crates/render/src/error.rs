@@ -34,6 +34,16 @@ pub enum RenderError {
         #[source]
         source: wgpu::RequestDeviceError,
     },
+    /// An environment setting of the renderer with a value it cannot use.
+    #[error("{name}={value:?}: expected {expected}")]
+    InvalidSetting {
+        /// The variable.
+        name: &'static str,
+        /// Its value.
+        value: String,
+        /// What it accepts.
+        expected: &'static str,
+    },
     /// `render` was called with no requests.
     #[error("render: the request list is empty (pass at least one scene and pose)")]
     EmptyRequest,

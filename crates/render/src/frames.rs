@@ -43,7 +43,53 @@ pub struct FrameView<'a> {
     pub mask: &'a [u8],
 }
 
+/// Mutable colour, depth and mask slices of a run of consecutive views of [`Frames`]
+/// (what one drawing lane fills).
+#[derive(Debug)]
+pub struct FrameParts<'a> {
+    /// Colour, `[n, H, W, 3]`.
+    pub rgb: &'a mut [u8],
+    /// Depth in metres, `[n, H, W]`.
+    pub depth_m: &'a mut [f32],
+    /// Instance mask, `[n, H, W]`.
+    pub mask: &'a mut [u8],
+}
+
+impl FrameParts<'_> {
+    /// Split off the first `views` views (of `pixels` pixels each): `(head, rest)`.
+    pub(crate) fn split_views(self, views: usize, pixels: usize) -> (Self, Self) {
+        let (rgb, rgb_rest) = self.rgb.split_at_mut(3 * pixels * views);
+        let (depth_m, depth_rest) = self.depth_m.split_at_mut(pixels * views);
+        let (mask, mask_rest) = self.mask.split_at_mut(pixels * views);
+        (
+            FrameParts { rgb, depth_m, mask },
+            FrameParts {
+                rgb: rgb_rest,
+                depth_m: depth_rest,
+                mask: mask_rest,
+            },
+        )
+    }
+}
+
 impl Frames {
+    /// Size `self` for `count` views of `width × height` (reusing its allocations) and
+    /// lend out all of its images.
+    pub(crate) fn resize_for(&mut self, width: u32, height: u32, count: usize) -> FrameParts<'_> {
+        let n = width as usize * height as usize;
+        self.width = width;
+        self.height = height;
+        self.count = count;
+        self.rgb.resize(3 * n * count, 0);
+        self.depth_m.resize(n * count, 0.0);
+        self.mask.resize(n * count, 0);
+        FrameParts {
+            rgb: &mut self.rgb,
+            depth_m: &mut self.depth_m,
+            mask: &mut self.mask,
+        }
+    }
+
     /// Pixels per view.
     #[must_use]
     pub fn pixels_per_view(&self) -> usize {

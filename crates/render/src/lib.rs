@@ -13,12 +13,13 @@ pub use backend::{Backend, BACKEND_ENV};
 pub use depth_noise::DepthNoise;
 pub use error::RenderError;
 pub use frames::{
-    visible_pixels, FrameView, Frames, MASK_BACKGROUND, MASK_GROUND, MASK_OCCLUDER, MAX_OBJECTS,
+    visible_pixels, FrameParts, FrameView, Frames, MASK_BACKGROUND, MASK_GROUND, MASK_OCCLUDER,
+    MAX_OBJECTS,
 };
 pub use gpu::Gpu;
 pub use mesh::{Mesh, Vertex, GROUND_RADIUS_M};
 pub use render_request::RenderRequest;
-pub use renderer::Renderer;
+pub use renderer::{Renderer, LANES_ENV, MAX_LANES};
 pub use scene_drawer::{SceneDrawer, FAR_M, LIGHT_TOWARDS_WORLD, NEAR_M, SKY_RGB};
 
 /// The wgpu version this crate is built against (pinned exactly in the workspace).

@@ -24,7 +24,7 @@ use circumspect_scene::{
 use wgpu::util::DeviceExt;
 
 use crate::error::RenderError;
-use crate::frames::{Frames, MASK_GROUND, MASK_OCCLUDER, MAX_OBJECTS};
+use crate::frames::{FrameParts, Frames, MASK_GROUND, MASK_OCCLUDER, MAX_OBJECTS};
 use crate::gpu::MAX_VIEWS_PER_PASS;
 use crate::mesh::{Mesh, Vertex};
 use crate::render_request::RenderRequest;
@@ -1062,10 +1062,43 @@ impl SceneDrawer {
         requests: &[RenderRequest<'_>],
         frames: &mut Frames,
     ) -> Result<(), RenderError> {
+        self.check_call(k, requests)?;
+        let threads = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        let parts = frames.resize_for(k.width, k.height, requests.len());
+        self.draw_into(device, queue, k, requests, parts, threads)
+    }
+
+    /// The checks of [`SceneDrawer::draw`] that come before any allocation: a non-empty
+    /// request list and renderable intrinsics.
+    ///
+    /// # Errors
+    /// `EmptyRequest`, `InvalidIntrinsics`.
+    pub fn check_call(
+        &self,
+        k: &Intrinsics,
+        requests: &[RenderRequest<'_>],
+    ) -> Result<(), RenderError> {
         if requests.is_empty() {
             return Err(RenderError::EmptyRequest);
         }
-        validate_intrinsics(k, self.max_texture_dim)?;
+        validate_intrinsics(k, self.max_texture_dim)
+    }
+
+    /// As [`SceneDrawer::draw`], into `out` (sized for `requests.len()` views at `k`'s size,
+    /// after [`SceneDrawer::check_call`]), splitting the readback over `threads` threads.
+    ///
+    /// # Errors
+    /// As [`SceneDrawer::draw`].
+    pub fn draw_into(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        k: &Intrinsics,
+        requests: &[RenderRequest<'_>],
+        out: FrameParts<'_>,
+        threads: usize,
+    ) -> Result<(), RenderError> {
+        self.check_call(k, requests)?;
         let layout = Layout::new(k.width, k.height);
         let max_bytes = self.max_buffer_size;
         let too_large = |bytes: u64| RenderError::BatchTooLarge {
@@ -1153,7 +1186,7 @@ impl SceneDrawer {
                 operation: "readback",
                 message: e.to_string(),
             })?;
-            unpack(&mapped, &layout, &plan.order, frames);
+            unpack(&mapped, &layout, &plan.order, out, threads);
         }
         staging.unmap();
         Ok(())
@@ -1273,30 +1306,23 @@ fn layer_view(
     })
 }
 
-/// Split the mapped readback into `frames`: layer `l` holds request `order[l]`. Split over
-/// the available cores by view (the rasteriser threads are idle by now).
-fn unpack(data: &[u8], layout: &Layout, order: &[usize], frames: &mut Frames) {
+/// Split the mapped readback into `out`: layer `l` holds request `order[l]`. Split over
+/// `threads` threads by view (the rasteriser threads are idle by now).
+fn unpack(data: &[u8], layout: &Layout, order: &[usize], out: FrameParts<'_>, threads: usize) {
+    let FrameParts { rgb, depth_m, mask } = out;
     let count = order.len();
-    let (w, h) = (layout.width as usize, layout.height as usize);
-    let n = w * h;
-    frames.width = layout.width;
-    frames.height = layout.height;
-    frames.count = count;
-    frames.rgb.resize(3 * n * count, 0);
-    frames.depth_m.resize(n * count, 0.0);
-    frames.mask.resize(n * count, 0);
+    let n = layout.width as usize * layout.height as usize;
     let view_bytes = layout.view_bytes() as usize;
     let mut layer_of = vec![0; count];
     for (layer, &r) in order.iter().enumerate() {
         layer_of[r] = layer;
     }
-    let threads = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
     let views_per_thread = count.div_ceil(threads.min(count).max(1));
     let parts = layer_of
         .chunks(views_per_thread)
-        .zip(frames.rgb.chunks_mut(3 * n * views_per_thread))
-        .zip(frames.depth_m.chunks_mut(n * views_per_thread))
-        .zip(frames.mask.chunks_mut(n * views_per_thread))
+        .zip(rgb.chunks_mut(3 * n * views_per_thread))
+        .zip(depth_m.chunks_mut(n * views_per_thread))
+        .zip(mask.chunks_mut(n * views_per_thread))
         .enumerate();
     std::thread::scope(|scope| {
         for (part, (((layers, rgb), depth), mask)) in parts {
