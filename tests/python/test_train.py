@@ -480,6 +480,17 @@ def test_envs_render_in_the_submitting_thread_unless_the_user_says_otherwise() -
     assert kept.stdout.strip() == "2"
 
 
+def test_envs_render_on_one_lane_unless_the_user_says_otherwise() -> None:
+    code = "import os, circumspect_train.envs; print(os.environ['CIRCUMSPECT_RENDER_LANES'])"
+    env = {k: v for k, v in os.environ.items() if k != "CIRCUMSPECT_RENDER_LANES"}
+    env["PYTHONPATH"] = str(TRAIN_SRC)
+    unset = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert unset.stdout.strip() == "1"
+    env["CIRCUMSPECT_RENDER_LANES"] = "2"
+    kept = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert kept.stdout.strip() == "2"
+
+
 def test_software_rendering_is_the_same_bytes_for_any_rasteriser_thread_count() -> None:
     # The training package renders with LP_NUM_THREADS=0; datasets dumped by the CLI use
     # Mesa's default. Both must give the same frames.

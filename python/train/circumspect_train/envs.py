@@ -24,6 +24,12 @@ import torch
 # when the driver loads, so it must be set before the first env; a value the user set wins.
 # Hardware adapters ignore it.
 os.environ.setdefault("LP_NUM_THREADS", "0")
+# The renderer opens one software device per core ("lanes") and draws a batch on all of them
+# in parallel threads. Training alternates torch and the env on the same two cores, and
+# torch's OpenMP workers keep spinning for a while after each op, so a second render lane
+# only fights them: with 2 lanes the demo trained several times slower on the 2-core VM
+# (docs/benchmarks.md, "Training"). One lane, unless the user says otherwise.
+os.environ.setdefault("CIRCUMSPECT_RENDER_LANES", "1")
 
 # Load order matters: torch._dynamo (pulled in lazily by every torch.optim optimizer) loads
 # triton's bundled LLVM. Loading it *after* the renderer has opened Mesa's software Vulkan
