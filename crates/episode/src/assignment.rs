@@ -24,10 +24,11 @@
 //! [`EpisodeError::Infeasible`].
 //!
 //! Matrices at most 32 wide (after transposing) are solved by `small`, a vectorised
-//! (AVX2, runtime-detected) fixed-width version of the same method that solves the matrices
-//! of a batch two at a time, with column reduction alone as the square start; what it
-//! declines (NaN, −inf, infeasible, no AVX2, wider) goes to the general solver here, which
-//! raises every error. Both paths are checked against brute force and against each other.
+//! fixed-width version of the same method (AVX-512F, else AVX2, detected at runtime) that
+//! interleaves several matrices of a batch, with column reduction alone as the square
+//! start; what it declines (NaN, −inf, infeasible, no AVX2, wider) goes to the general
+//! solver here, which raises every error. Both paths, on every backend the CPU has, are
+//! checked against brute force and against each other.
 //!
 //! This module does not build cost matrices (the success rate builds position distances)
 //! and does not solve sparse or min-cost-flow problems.
@@ -46,13 +47,37 @@ const NONE: usize = usize::MAX;
 /// pool costs more in wake-ups than it saves (about forty 10×10 matrices).
 const PARALLEL_MIN_WORK: usize = 1 << 15;
 
-/// Work units per rayon task, so each task amortises its scratch allocation and scheduling.
-const TASK_WORK: usize = 1 << 14;
+/// Work units per chunk of a batch (one rayon task): enough matrices that the fixed-width
+/// solver's lanes stay full (it interleaves several and refills them from the chunk), few
+/// enough to balance the threads.
+const CHUNK_WORK: usize = 1 << 17;
 
 mod sealed {
-    pub trait Sealed {}
-    impl Sealed for f32 {}
-    impl Sealed for f64 {}
+    /// A cost slice by its element type.
+    pub enum Costs<'a> {
+        F32(&'a [f32]),
+        F64(&'a [f64]),
+    }
+
+    /// Seals [`super::CostScalar`], and gives the fixed-width solver the concrete slice type
+    /// so it can load rows with vector conversions.
+    pub trait Sealed: Sized {
+        fn slice(costs: &[Self]) -> Costs<'_>;
+    }
+
+    impl Sealed for f32 {
+        #[inline]
+        fn slice(costs: &[f32]) -> Costs<'_> {
+            Costs::F32(costs)
+        }
+    }
+
+    impl Sealed for f64 {
+        #[inline]
+        fn slice(costs: &[f64]) -> Costs<'_> {
+            Costs::F64(costs)
+        }
+    }
 }
 
 /// Element type of a cost matrix: `f32` or `f64`. Sealed; costs are widened to f64 to solve.
@@ -324,6 +349,26 @@ pub fn linear_sum_assignment_batch_with<T: CostScalar>(
     objective: Objective,
     parallelism: Parallelism,
 ) -> Result<BatchAssignment, EpisodeError> {
+    solve_batch(
+        costs,
+        batch,
+        (rows, cols),
+        objective,
+        parallelism,
+        small::Backend::detect(),
+    )
+}
+
+/// [`linear_sum_assignment_batch_with`] on a chosen fixed-width backend (tests run every
+/// backend the CPU has).
+fn solve_batch<T: CostScalar>(
+    costs: &[T],
+    batch: usize,
+    (rows, cols): (usize, usize),
+    objective: Objective,
+    parallelism: Parallelism,
+    backend: small::Backend,
+) -> Result<BatchAssignment, EpisodeError> {
     let per_matrix = check_matrix_len(costs.len(), batch, rows, cols)?;
     let k = rows.min(cols);
     let mut out_rows = vec![0_usize; batch * k];
@@ -338,52 +383,34 @@ pub fn linear_sum_assignment_batch_with<T: CostScalar>(
                     && batch.saturating_mul(work_per_matrix) >= PARALLEL_MIN_WORK
             }
         };
-        // Matrices go in pairs (the fixed-width solver interleaves two), the last one alone
-        // when the batch is odd.
+        let chunk = (CHUNK_WORK / work_per_matrix).max(1);
         let solve_chunk = |solver: &mut LsapSolver,
-                           pair: usize,
+                           index: usize,
                            c: &[T],
                            r: &mut [usize],
                            cc: &mut [usize]|
          -> Result<(), EpisodeError> {
-            let b = 2 * pair;
-            if c.len() == 2 * per_matrix {
-                let (c_a, c_b) = c.split_at(per_matrix);
-                let (r_a, r_b) = r.split_at_mut(k);
-                let (cc_a, cc_b) = cc.split_at_mut(k);
-                solver.solve_matrix_pair(
-                    b,
-                    [c_a, c_b],
-                    rows,
-                    cols,
-                    objective,
-                    [r_a, r_b],
-                    [cc_a, cc_b],
-                )
-            } else {
-                solver.solve_matrix(b, c, rows, cols, objective, r, cc)
-            }
+            solver.solve_matrices(index * chunk, c, rows, cols, objective, r, cc)
         };
         let sequential = |out_rows: &mut [usize], out_cols: &mut [usize]| {
-            let mut solver = LsapSolver::new();
+            let mut solver = LsapSolver::with_backend(backend);
             costs
-                .chunks(2 * per_matrix)
-                .zip(out_rows.chunks_mut(2 * k))
-                .zip(out_cols.chunks_mut(2 * k))
+                .chunks(chunk * per_matrix)
+                .zip(out_rows.chunks_mut(chunk * k))
+                .zip(out_cols.chunks_mut(chunk * k))
                 .enumerate()
-                .try_for_each(|(pair, ((c, r), cc))| solve_chunk(&mut solver, pair, c, r, cc))
+                .try_for_each(|(index, ((c, r), cc))| solve_chunk(&mut solver, index, c, r, cc))
         };
         if parallel {
-            let grain = (TASK_WORK / (2 * work_per_matrix)).max(1);
             let outcome = costs
-                .par_chunks(2 * per_matrix)
-                .zip(out_rows.par_chunks_mut(2 * k))
-                .zip(out_cols.par_chunks_mut(2 * k))
+                .par_chunks(chunk * per_matrix)
+                .zip(out_rows.par_chunks_mut(chunk * k))
+                .zip(out_cols.par_chunks_mut(chunk * k))
                 .enumerate()
-                .with_min_len(grain)
-                .try_for_each_init(LsapSolver::new, |solver, (pair, ((c, r), cc))| {
-                    solve_chunk(solver, pair, c, r, cc)
-                });
+                .try_for_each_init(
+                    || LsapSolver::with_backend(backend),
+                    |solver, (index, ((c, r), cc))| solve_chunk(solver, index, c, r, cc),
+                );
             if outcome.is_err() {
                 // Rayon reports whichever failure it met first; redo the batch in order so
                 // the caller always sees the lowest failing matrix.
@@ -441,6 +468,12 @@ pub struct LsapSolver {
     free_rows: Vec<usize>,
     /// Rows that column reduction matched to exactly one column (reduction transfer).
     unique: Vec<bool>,
+    /// Vector instruction set of the fixed-width path, detected at construction.
+    backend: small::Backend,
+    /// The fixed-width path's working matrices.
+    fixed_cost: Vec<f64>,
+    /// Matrices of a chunk the fixed-width path handed back.
+    declined: Vec<usize>,
 }
 
 impl LsapSolver {
@@ -448,6 +481,14 @@ impl LsapSolver {
     #[must_use]
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A solver whose fixed-width path runs on `backend`.
+    fn with_backend(backend: small::Backend) -> Self {
+        Self {
+            backend,
+            ..Self::default()
+        }
     }
 
     /// Solve one row-major `rows × cols` matrix; see [`linear_sum_assignment_with`].
@@ -468,7 +509,7 @@ impl LsapSolver {
             cols: vec![0; k],
         };
         if k > 0 {
-            self.solve_matrix(
+            self.solve_matrices(
                 0,
                 costs,
                 rows,
@@ -510,17 +551,20 @@ impl LsapSolver {
         if k == 0 {
             return Ok(());
         }
-        self.solve_matrix(0, costs, rows, cols, objective, out_rows, out_cols)
+        self.solve_matrices(0, costs, rows, cols, objective, out_rows, out_cols)
     }
 
-    /// Core solve. Preconditions (checked by every caller): `costs.len() == rows · cols`,
-    /// both dimensions non-zero, output buffers `min(rows, cols)` long.
+    /// Core solve of the same-shaped matrices `costs` (`[count, rows, cols]`, the first of
+    /// them numbered `first` in errors) into `out_rows`/`out_cols` (`[count, min(rows,
+    /// cols)]`). Preconditions (checked by every caller): those lengths, both dimensions
+    /// non-zero.
     /// Matrices up to [`small::MAX_WIDTH`] wide go to the fixed-width solver; it hands back
-    /// what it cannot solve (invalid entries, infeasible), so errors always come from here.
+    /// what it cannot solve (invalid entries, infeasible), so errors always come from the
+    /// general solver here, the lowest-numbered first.
     #[allow(clippy::too_many_arguments)] // private: matrix index plus shape plus two outputs
-    fn solve_matrix<T: CostScalar>(
+    fn solve_matrices<T: CostScalar>(
         &mut self,
-        matrix: usize,
+        first: usize,
         costs: &[T],
         rows: usize,
         cols: usize,
@@ -528,48 +572,35 @@ impl LsapSolver {
         out_rows: &mut [usize],
         out_cols: &mut [usize],
     ) -> Result<(), EpisodeError> {
-        match small::solve(costs, rows, cols, objective, out_rows, out_cols) {
-            small::Small::Solved => Ok(()),
-            small::Small::Declined => {
-                self.solve_matrix_general(matrix, costs, rows, cols, objective, out_rows, out_cols)
-            }
-        }
-    }
-
-    /// Two same-shaped matrices (`matrix` and `matrix + 1`) solved together on the
-    /// fixed-width path; either one it declines goes to the general solver, so results and
-    /// errors are those of two [`Self::solve_matrix`] calls (the lower index's error first).
-    #[allow(clippy::too_many_arguments)] // private: matrix index plus shape plus outputs
-    fn solve_matrix_pair<T: CostScalar>(
-        &mut self,
-        matrix: usize,
-        costs: [&[T]; 2],
-        rows: usize,
-        cols: usize,
-        objective: Objective,
-        out_rows: [&mut [usize]; 2],
-        out_cols: [&mut [usize]; 2],
-    ) -> Result<(), EpisodeError> {
-        let [rows_a, rows_b] = out_rows;
-        let [cols_a, cols_b] = out_cols;
-        let outcome = small::solve_pair(
-            costs,
-            rows,
-            cols,
-            objective,
-            [&mut *rows_a, &mut *rows_b],
-            [&mut *cols_a, &mut *cols_b],
+        let mut declined = std::mem::take(&mut self.declined);
+        declined.clear();
+        small::solve(
+            self.backend,
+            &mut self.fixed_cost,
+            small::Batch {
+                costs,
+                rows,
+                cols,
+                objective,
+                out_rows: &mut *out_rows,
+                out_cols: &mut *out_cols,
+            },
+            &mut declined,
         );
-        for ((outcome, c), (index, (r_out, c_out))) in outcome
-            .into_iter()
-            .zip(costs)
-            .zip([(matrix, (rows_a, cols_a)), (matrix + 1, (rows_b, cols_b))])
-        {
-            if matches!(outcome, small::Small::Declined) {
-                self.solve_matrix_general(index, c, rows, cols, objective, r_out, c_out)?;
-            }
-        }
-        Ok(())
+        let (per_matrix, k) = (rows * cols, rows.min(cols));
+        let outcome = declined.iter().try_for_each(|&b| {
+            self.solve_matrix_general(
+                first + b,
+                &costs[b * per_matrix..(b + 1) * per_matrix],
+                rows,
+                cols,
+                objective,
+                &mut out_rows[b * k..(b + 1) * k],
+                &mut out_cols[b * k..(b + 1) * k],
+            )
+        });
+        self.declined = declined;
+        outcome
     }
 
     /// The general solver: heap scratch, any size, and every error.
@@ -1173,9 +1204,9 @@ mod tests {
     }
 
     /// Solve on the general (heap, any-size) path, bypassing the fixed-width solver.
-    fn solve_general(
+    fn solve_general<T: CostScalar>(
         solver: &mut LsapSolver,
-        costs: &[f64],
+        costs: &[T],
         rows: usize,
         cols: usize,
     ) -> Result<Assignment, EpisodeError> {
@@ -1200,8 +1231,15 @@ mod tests {
     fn fixed_width_and_general_paths_agree_up_to_the_widest_fixed_width() {
         // Every fixed width (4..32 lanes) and the first general-only width, both
         // orientations, dense, integer-tied and forbidden-entry matrices.
+        // Each vector backend the CPU has (AVX-512: widths 8..32; AVX2: 4..32), and none.
+        for backend in small::Backend::available() {
+            agree_with_general_path(backend);
+        }
+    }
+
+    fn agree_with_general_path(backend: small::Backend) {
         let mut rng = SplitMix64(0x5eed_0009);
-        let mut solver = LsapSolver::new();
+        let mut solver = LsapSolver::with_backend(backend);
         let mut compared = 0;
         for (rows, cols) in [
             (3, 4),
@@ -1217,10 +1255,22 @@ mod tests {
             (33, 33),
         ] {
             for kind in [Kind::Uniform, Kind::SmallIntegers, Kind::Forbidden] {
-                for _ in 0..40 {
-                    let costs = random_matrix(&mut rng, kind, rows * cols);
-                    let fast = solver.solve(&costs, rows, cols, Objective::Minimize);
-                    let general = solve_general(&mut solver, &costs, rows, cols);
+                for round in 0..40 {
+                    let mut costs = random_matrix(&mut rng, kind, rows * cols);
+                    // Every other matrix as f32 (the rows load through the f32 path).
+                    let (fast, general) = if round % 2 == 0 {
+                        let costs32: Vec<f32> = costs.iter().map(|&x| x as f32).collect();
+                        costs = costs32.iter().map(|&x| f64::from(x)).collect();
+                        (
+                            solver.solve(&costs32, rows, cols, Objective::Minimize),
+                            solve_general(&mut solver, &costs32, rows, cols),
+                        )
+                    } else {
+                        (
+                            solver.solve(&costs, rows, cols, Objective::Minimize),
+                            solve_general(&mut solver, &costs, rows, cols),
+                        )
+                    };
                     match (fast, general) {
                         (Ok(a), Ok(b)) => {
                             let (ta, tb) = (
@@ -1229,23 +1279,76 @@ mod tests {
                             );
                             assert!(
                                 (ta - tb).abs() <= 1e-9 * (1.0 + tb.abs()),
-                                "{rows}x{cols} {kind:?}: {ta} vs {tb}"
+                                "{backend:?} {rows}x{cols} {kind:?}: {ta} vs {tb}"
                             );
                             compared += 1;
                         }
                         (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
-                        (a, b) => panic!("{rows}x{cols} {kind:?}: {a:?} vs {b:?}"),
+                        (a, b) => panic!("{backend:?} {rows}x{cols} {kind:?}: {a:?} vs {b:?}"),
                     }
                 }
             }
         }
-        assert!(compared > 1000, "{compared}");
+        assert!(compared > 1000, "{backend:?}: {compared}");
+    }
+
+    #[test]
+    fn every_backend_the_cpu_has_is_tested() {
+        let available: Vec<_> = small::Backend::available().collect();
+        assert_eq!(available.first(), Some(&small::Backend::detect()));
+        #[cfg(target_arch = "x86_64")]
+        {
+            let expected = 1
+                + usize::from(std::arch::is_x86_feature_detected!("avx2"))
+                + usize::from(std::arch::is_x86_feature_detected!("avx512f"));
+            assert_eq!(available.len(), expected, "{available:?}");
+        }
+    }
+
+    #[test]
+    fn vector_backends_return_the_same_pairs_at_every_width() {
+        // Same f64 operations per lane, ties to the lowest column: identical pairs, not
+        // only identical totals, for every shape up to the widest fixed width.
+        let mut solvers: Vec<LsapSolver> = small::Backend::available()
+            .map(LsapSolver::with_backend)
+            .collect();
+        solvers.pop(); // the backend that declines everything
+        let mut rng = SplitMix64(0x5eed_000b);
+        for n in 1..=small::MAX_WIDTH {
+            for (rows, cols) in [(n, n), (n, 1 + n / 2), (1 + n / 3, n)] {
+                for kind in [Kind::Uniform, Kind::SmallIntegers, Kind::Forbidden] {
+                    for _ in 0..8 {
+                        let costs = random_matrix(&mut rng, kind, rows * cols);
+                        let costs32: Vec<f32> = costs.iter().map(|&x| x as f32).collect();
+                        for objective in [Objective::Minimize, Objective::Maximize] {
+                            let mut results = solvers.iter_mut().map(|s| {
+                                (
+                                    s.solve(&costs, rows, cols, objective),
+                                    s.solve(&costs32, rows, cols, objective),
+                                )
+                            });
+                            let Some(first) = results.next() else { return };
+                            for other in results {
+                                assert_eq!(
+                                    format!("{first:?}"),
+                                    format!("{other:?}"),
+                                    "{rows}x{cols} {kind:?} {objective:?}"
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]
     fn matches_brute_force_on_every_shape_up_to_7x7() {
         let mut rng = SplitMix64(0x5eed_0001);
-        let mut solver = LsapSolver::new();
+        let mut solvers: Vec<(String, LsapSolver)> = small::Backend::available()
+            .map(|b| (format!("fixed-width {b:?}"), LsapSolver::with_backend(b)))
+            .collect();
+        let mut general_solver = LsapSolver::new();
         let (mut solved, mut infeasible) = (0_usize, 0_usize);
         for rows in 1..=7 {
             for cols in 1..=7 {
@@ -1259,10 +1362,16 @@ mod tests {
                     for _ in 0..50 {
                         let costs = random_matrix(&mut rng, kind, rows * cols);
                         let best = brute_force_min(&costs, rows, cols);
-                        // The fixed-width path (what `solve` takes here) and the general one.
-                        let fast = solver.solve(&costs, rows, cols, Objective::Minimize);
-                        let general = solve_general(&mut solver, &costs, rows, cols);
-                        for (path, got) in [("fixed-width", fast), ("general", general)] {
+                        // The fixed-width path (what `solve` takes here) on every backend,
+                        // and the general one.
+                        let general = solve_general(&mut general_solver, &costs, rows, cols);
+                        let fast = solvers.iter_mut().map(|(path, solver)| {
+                            (
+                                &**path,
+                                solver.solve(&costs, rows, cols, Objective::Minimize),
+                            )
+                        });
+                        for (path, got) in fast.chain([("general", general)]) {
                             if best == f64::INFINITY {
                                 assert!(
                                     matches!(got, Err(EpisodeError::Infeasible { matrix: 0 })),
@@ -1310,14 +1419,21 @@ mod tests {
                     }
                     let negated: Vec<f64> = costs.iter().map(|x| -x).collect();
                     let best = -brute_force_min(&negated, rows, cols);
-                    let got = linear_sum_assignment_with(&costs, rows, cols, Objective::Maximize);
-                    if best == f64::NEG_INFINITY {
-                        assert!(matches!(got, Err(EpisodeError::Infeasible { .. })));
-                        continue;
+                    for backend in small::Backend::available() {
+                        let got = LsapSolver::with_backend(backend).solve(
+                            &costs,
+                            rows,
+                            cols,
+                            Objective::Maximize,
+                        );
+                        if best == f64::NEG_INFINITY {
+                            assert!(matches!(got, Err(EpisodeError::Infeasible { .. })));
+                            continue;
+                        }
+                        let a = got.unwrap();
+                        let total = checked_total(&a, &negated, rows, cols);
+                        assert_eq!(-total, best, "{backend:?}");
                     }
-                    let a = got.unwrap();
-                    let total = checked_total(&a, &negated, rows, cols);
-                    assert_eq!(-total, best);
                 }
             }
         }
@@ -1513,56 +1629,181 @@ mod tests {
                 assert_eq!(*t, a.total_cost(m, rows, cols).unwrap());
             }
         }
+        // Every backend: its batches (matrices interleaved) equal its own one-by-one solves.
+        for backend in small::Backend::available() {
+            let mut solver = LsapSolver::with_backend(backend);
+            let singles: Vec<Assignment> = costs
+                .chunks_exact(rows * cols)
+                .map(|m| solver.solve(m, rows, cols, Objective::Minimize).unwrap())
+                .collect();
+            for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
+                let flat = solve_batch(
+                    &costs,
+                    batch,
+                    (rows, cols),
+                    Objective::Minimize,
+                    parallelism,
+                    backend,
+                )
+                .unwrap();
+                assert_eq!(flat.to_assignments(), singles, "{backend:?}");
+            }
+        }
     }
 
     #[test]
-    fn odd_batches_and_failures_in_the_second_of_a_pair() {
-        // Matrices are solved in pairs: the second of a pair and a lone last matrix must
-        // report their own index, and an odd batch must equal one-by-one solves.
+    fn odd_batches_and_failures_inside_an_interleaved_group() {
+        // Matrices are interleaved four at a time, a lane taking the next matrix when its
+        // own is done: any of them and a lone last matrix must report their own index, and
+        // an odd batch must equal one-by-one solves, on every backend (width 4 or 8 here;
+        // 10 and 16 take two AVX-512 vectors).
+        for backend in small::Backend::available() {
+            for n in [4, 10, 16] {
+                odd_batch_and_second_of_pair_failures(backend, n);
+            }
+        }
+    }
+
+    fn odd_batch_and_second_of_pair_failures(backend: small::Backend, n: usize) {
         let mut rng = SplitMix64(0x5eed_000a);
-        let (batch, rows, cols) = (7, 4, 4);
-        let mut costs: Vec<f64> = (0..batch * 16).map(|_| rng.unit()).collect();
+        let (batch, rows, cols) = (7, n, n);
+        let size = n * n;
+        let mut costs: Vec<f64> = (0..batch * size).map(|_| rng.unit()).collect();
+        let mut solver = LsapSolver::with_backend(backend);
         let singles: Vec<Assignment> = costs
-            .chunks_exact(16)
-            .map(|m| linear_sum_assignment(m, rows, cols).unwrap())
+            .chunks_exact(size)
+            .map(|m| solver.solve(m, rows, cols, Objective::Minimize).unwrap())
             .collect();
-        for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
-            let flat = linear_sum_assignment_batch_with(
-                &costs,
+        let solve = |costs: &[f64], parallelism| {
+            solve_batch(
+                costs,
                 batch,
-                rows,
-                cols,
+                (rows, cols),
                 Objective::Minimize,
                 parallelism,
+                backend,
             )
-            .unwrap();
-            assert_eq!(flat.to_assignments(), singles);
+        };
+        for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
+            let flat = solve(&costs, parallelism).unwrap();
+            assert_eq!(flat.to_assignments(), singles, "{backend:?} {n}x{n}");
         }
-        costs[5 * 16 + 2] = f64::NAN;
-        costs[6 * 16..6 * 16 + 4].fill(f64::INFINITY);
-        let err = linear_sum_assignment_batch(&costs, batch, rows, cols).unwrap_err();
+        costs[5 * size + 2] = f64::NAN;
+        costs[6 * size..6 * size + n].fill(f64::INFINITY);
+        for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
+            let err = solve(&costs, parallelism).unwrap_err();
+            assert!(
+                matches!(
+                    err,
+                    EpisodeError::InvalidCost {
+                        matrix: 5,
+                        row: 0,
+                        col: 2,
+                        ..
+                    }
+                ),
+                "{backend:?} {n}x{n}: {err:?}"
+            );
+        }
+        costs[5 * size + 2] = 0.5;
+        for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
+            let err = solve(&costs, parallelism).unwrap_err();
+            assert!(
+                matches!(err, EpisodeError::Infeasible { matrix: 6 }),
+                "{backend:?} {n}x{n}: {err:?}"
+            );
+        }
+        // The first of a pair failing leaves the second to the fixed-width path.
+        costs[6 * size..6 * size + n].fill(0.25);
+        costs[4 * size..4 * size + n].fill(f64::INFINITY);
+        let err = solve(&costs, Parallelism::Sequential).unwrap_err();
         assert!(
-            matches!(
-                err,
-                EpisodeError::InvalidCost {
-                    matrix: 5,
-                    row: 0,
-                    col: 2,
-                    ..
+            matches!(err, EpisodeError::Infeasible { matrix: 4 }),
+            "{backend:?} {n}x{n}: {err:?}"
+        );
+        costs[4 * size..4 * size + n].fill(0.75);
+        let flat = solve(&costs, Parallelism::Sequential).unwrap();
+        for (b, (got, m)) in flat
+            .to_assignments()
+            .iter()
+            .zip(costs.chunks_exact(size))
+            .enumerate()
+        {
+            let want = solver.solve(m, rows, cols, Objective::Minimize).unwrap();
+            assert_eq!(got, &want, "{backend:?} {n}x{n} matrix {b}");
+        }
+    }
+
+    #[test]
+    fn interleaved_batches_with_failures_match_single_solves() {
+        // Lanes take the next matrix whenever theirs is done, so results come out of
+        // order inside the solver: every batch size around the lane count, with invalid and
+        // infeasible matrices anywhere, must equal one-by-one solves, and fail at the
+        // lowest failing matrix.
+        let mut rng = SplitMix64(0x5eed_000c);
+        for backend in small::Backend::available() {
+            let mut solver = LsapSolver::with_backend(backend);
+            // 300 12×12 and 400 10×10 matrices span several chunks (rayon tasks).
+            for (batch, n) in [
+                (1, 5),
+                (3, 5),
+                (4, 9),
+                (5, 5),
+                (9, 12),
+                (50, 16),
+                (300, 12),
+                (400, 10),
+            ] {
+                for round in 0..6 {
+                    let kind = if round % 2 == 0 {
+                        Kind::Uniform
+                    } else {
+                        Kind::Forbidden
+                    };
+                    let mut costs = random_matrix(&mut rng, kind, batch * n * n);
+                    if round >= 4 {
+                        costs[rng.below((batch * n * n) as u64) as usize] = f64::NAN;
+                    }
+                    let singles: Vec<_> = costs
+                        .chunks_exact(n * n)
+                        .map(|m| solver.solve(m, n, n, Objective::Minimize))
+                        .collect();
+                    let expected = singles.iter().position(Result::is_err).map_or_else(
+                        || Ok(singles.iter().flatten().cloned().collect::<Vec<_>>()),
+                        |b| {
+                            Err(singles[b].as_ref().unwrap_err().to_string().replacen(
+                                "matrix 0",
+                                &format!("matrix {b}"),
+                                1,
+                            ))
+                        },
+                    );
+                    for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
+                        let got = solve_batch(
+                            &costs,
+                            batch,
+                            (n, n),
+                            Objective::Minimize,
+                            parallelism,
+                            backend,
+                        )
+                        .map(|flat| flat.to_assignments())
+                        .map_err(|e| e.to_string());
+                        assert_eq!(got, expected, "{backend:?} batch {batch} {n}x{n}");
+                    }
                 }
-            ),
-            "{err:?}"
-        );
-        costs[5 * 16 + 2] = 0.5;
-        let err = linear_sum_assignment_batch(&costs, batch, rows, cols).unwrap_err();
-        assert!(
-            matches!(err, EpisodeError::Infeasible { matrix: 6 }),
-            "{err:?}"
-        );
+            }
+        }
     }
 
     #[test]
     fn batch_reports_lowest_failing_matrix() {
+        for backend in small::Backend::available() {
+            lowest_failing_matrix_is_reported(backend);
+        }
+    }
+
+    fn lowest_failing_matrix_is_reported(backend: small::Backend) {
         let (batch, rows, cols) = (2000, 3, 3);
         let mut costs = vec![1.0_f64; batch * rows * cols];
         // Matrix 1500: NaN; matrix 700: a whole row forbidden (infeasible).
@@ -1570,25 +1811,27 @@ mod tests {
         for x in &mut costs[700 * 9 + 3..700 * 9 + 6] {
             *x = f64::INFINITY;
         }
-        for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
-            let err = linear_sum_assignment_batch_with(
-                &costs,
+        let solve = |costs: &[f64], parallelism| {
+            solve_batch(
+                costs,
                 batch,
-                rows,
-                cols,
+                (rows, cols),
                 Objective::Minimize,
                 parallelism,
+                backend,
             )
-            .unwrap_err();
+        };
+        for parallelism in [Parallelism::Sequential, Parallelism::Parallel] {
+            let err = solve(&costs, parallelism).unwrap_err();
             assert!(
                 matches!(err, EpisodeError::Infeasible { matrix: 700 }),
-                "{err:?}"
+                "{backend:?}: {err:?}"
             );
         }
         for x in &mut costs[700 * 9 + 3..700 * 9 + 6] {
             *x = 1.0;
         }
-        let err = linear_sum_assignment_batch(&costs, batch, rows, cols).unwrap_err();
+        let err = solve(&costs, Parallelism::Parallel).unwrap_err();
         assert!(matches!(
             err,
             EpisodeError::InvalidCost {
