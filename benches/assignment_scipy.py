@@ -40,7 +40,7 @@ def main() -> None:
     for n in (10, 16):
         costs = random_costs(n, 0xA551_6E00 + n)
         solve = scipy.optimize.linear_sum_assignment
-        seconds = best_of(lambda: [solve(m) for m in costs], 15)
+        seconds = best_of(lambda costs=costs, solve=solve: [solve(m) for m in costs], 15)
         print(
             f"{n}x{n}: SciPy loop {seconds * 1e3:.2f} ms per {BATCH} matrices "
             f"(SciPy {scipy.__version__}, NumPy {np.__version__})"
