@@ -162,9 +162,10 @@ def one_hot_query(query: torch.Tensor) -> torch.Tensor:
     return torch.cat([shape, colour], dim=1).float()
 
 
-def pair_index(query: torch.Tensor) -> torch.Tensor:
-    """[B, 2] (shape, colour) indices → [B] pair index shape·C + colour."""
-    return query[:, 0].clamp(min=0) * NUM_COLOURS + query[:, 1].clamp(min=0)
+def queried_pair(pair_logits: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
+    """[B, S·C] logits of every pair, [B, 2] queries → [B] logit of each queried pair."""
+    index = query[:, 0].clamp(min=0) * NUM_COLOURS + query[:, 1].clamp(min=0)
+    return pair_logits.gather(1, index[:, None]).squeeze(1)
 
 
 class QueryHead(nn.Module):
@@ -206,7 +207,7 @@ class PairScoreHead(nn.Module):
 
     def forward(self, s: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
         """[N, E], [N, 2] → [N] logit of the queried pair."""
-        return self.all_pairs(s).gather(1, pair_index(query)[:, None]).squeeze(1)
+        return queried_pair(self.all_pairs(s), query)
 
 
 class EnumerateDecoder(nn.Module):
@@ -302,7 +303,7 @@ class SceneModel(nn.Module):
         return HeadOutputs(
             embedding=s,
             count_logits=self.count_head(s),
-            exists=exists_pairs.gather(1, pair_index(queries.exists)[:, None]).squeeze(1),
+            exists=queried_pair(exists_pairs, queries.exists),
             exists_pairs=exists_pairs,
             locate=self.locate_head(s, queries.locate),
             on_top=self.on_top_head(s, queries.on_top),

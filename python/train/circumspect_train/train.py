@@ -392,8 +392,9 @@ def train(args: Args) -> Path:
             obs_labels = [env.reset(seed=batch_seed(update, g)) for g, env in enumerate(envs)]
         else:  # a dataset holds one seed's scenes: walk them in order
             obs_labels = [envs[0].reset()]
-        timer["env"] += time.perf_counter() - t0
-        timer["env_busy"] += time.perf_counter() - t0
+        reset_seconds = time.perf_counter() - t0
+        timer["env"] += reset_seconds  # the model waits for resets: they are not overlapped
+        timer["env_busy"] += reset_seconds
         per_stream, deltas, q_taken, last_frame = run_episode(
             net, model, envs, obs_labels, eps, action_rng, device, timer, pool
         )
