@@ -1,5 +1,7 @@
 //! `BatchEnv` throughput: env-steps/s with live rendering for 64 envs, and the cost of the
-//! non-rendering part of a step (labels, bookkeeping) per env-step.
+//! non-rendering part of a step (labels, bookkeeping) per env-step. The main figures render
+//! every view (`view_cache: 0`, fixed actions); a last line compares random actions with the
+//! view cache on and off.
 
 use std::time::Instant;
 
@@ -15,6 +17,7 @@ fn step(c: &mut Criterion) {
     let config = EnvConfig {
         num_envs: NUM_ENVS,
         steps: 14,
+        view_cache: 0,
         ..EnvConfig::default()
     };
     let Ok(source) = LiveSource::new(Backend::Auto) else {
@@ -22,7 +25,7 @@ fn step(c: &mut Criterion) {
         return;
     };
     let adapter = source.describe_adapter();
-    let Ok(mut env) = BatchEnv::new(scene_config.clone(), config, source) else {
+    let Ok(mut env) = BatchEnv::new(scene_config.clone(), config.clone(), source) else {
         return;
     };
     let actions: Vec<usize> = (0..NUM_ENVS).map(|e| e % 7).collect();
@@ -110,6 +113,62 @@ fn step(c: &mut Criterion) {
         render_s * 1e6,
         labels_s * 1e6
     );
+    random_actions_with_and_without_cache(&scene_config, &config);
+}
+
+/// Env-steps/s over episodes of random actions (a fixed LCG, the same for both envs), view
+/// cache off and on. The two envs take turns, episode by episode, so that drifts of a
+/// shared machine hit both alike; only `step` calls are timed.
+fn random_actions_with_and_without_cache(scene_config: &SceneConfig, config: &EnvConfig) {
+    let mut envs = Vec::new();
+    for view_cache in [0, circumspect_episode::DEFAULT_VIEW_CACHE] {
+        let config = EnvConfig {
+            view_cache,
+            ..config.clone()
+        };
+        let Ok(live) = LiveSource::new(Backend::Auto) else {
+            return;
+        };
+        let Ok(env) = BatchEnv::new(scene_config.clone(), config, live) else {
+            return;
+        };
+        envs.push((env, 0.0f64, 0usize));
+    }
+    let n_actions = config.actions.len() as u64;
+    for episode in 0..9u64 {
+        for (env, seconds, steps) in &mut envs {
+            let mut state = 0x2545_f491_4f6c_dd1d_u64 ^ episode;
+            if env.reset(Some(episode)).is_err() {
+                return;
+            }
+            for _ in 1..config.steps {
+                let actions: Vec<usize> = (0..NUM_ENVS)
+                    .map(|_| {
+                        state = state
+                            .wrapping_mul(6_364_136_223_846_793_005)
+                            .wrapping_add(1);
+                        ((state >> 33) % n_actions) as usize
+                    })
+                    .collect();
+                let start = Instant::now();
+                let ok = env.step(&actions).is_ok();
+                // The first episode warms the device and the allocations: not counted.
+                if ok && episode > 0 {
+                    *seconds += start.elapsed().as_secs_f64();
+                    *steps += NUM_ENVS;
+                }
+            }
+        }
+    }
+    for (env, seconds, steps) in &envs {
+        let stats = env.view_cache_stats();
+        println!(
+            "step, random actions, view_cache {}: {:.0} env-steps/s, {:.0} % of views from the cache",
+            env.config().view_cache,
+            *steps as f64 / seconds.max(1e-9),
+            100.0 * stats.hits as f64 / (stats.hits + stats.misses).max(1) as f64
+        );
+    }
 }
 
 criterion_group!(benches, step);

@@ -1,6 +1,8 @@
 //! Integration tests of `BatchEnv` on live rendering (software adapter in CI).
 
-use circumspect_episode::{BatchEnv, EnvConfig, EpisodeError, LiveSource, Move, Split, StepOutput};
+use circumspect_episode::{
+    BatchEnv, EnvConfig, EpisodeError, LiveSource, Move, Split, StepOutput, ViewCacheStats,
+};
 use circumspect_render::Backend;
 use circumspect_scene::{generate_scene, CameraRig, SceneConfig, Setup, ViewLabels};
 
@@ -68,6 +70,78 @@ fn same_seeds_same_bytes_labels_and_queries_whatever_the_thread_count() {
     let mut other = env(5, 6);
     let first = digest(&other.reset(Some(4)).unwrap());
     assert_ne!(first.0, a[0].0, "a different seed gives different frames");
+}
+
+#[test]
+fn revisited_views_come_from_the_cache_byte_for_byte() {
+    let make = |view_cache: usize| {
+        BatchEnv::new(
+            small_config(),
+            EnvConfig {
+                num_envs: 3,
+                steps: 8,
+                seed: 3,
+                view_cache,
+                ..EnvConfig::default()
+            },
+            LiveSource::new(Backend::Auto).unwrap(),
+        )
+        .unwrap()
+    };
+    // Action indices into (-5, -2, -1, 0, +1, +2, +5): env 0 stays, env 1 goes +1 and
+    // back, env 2 walks +5 (never revisits); a peek in the middle looks ahead.
+    let plan = [
+        [3, 4, 6],
+        [3, 2, 6],
+        [3, 4, 6],
+        [3, 2, 6],
+        [0, 6, 6],
+        [6, 0, 6],
+        [3, 3, 6],
+    ];
+    let play = |env: &mut BatchEnv<LiveSource>| {
+        let mut out = vec![digest(&env.reset(Some(3)).unwrap())];
+        for (t, actions) in plan.iter().enumerate() {
+            if t == 3 {
+                out.push(digest(&env.peek(&[1, 5, 6]).unwrap()));
+            }
+            let step = env.step(actions).unwrap();
+            out.push(digest(&step));
+            out.push((
+                step.frames.mask,
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+            ));
+        }
+        out
+    };
+    let mut cached = make(8);
+    let mut uncached = make(0);
+    assert_eq!(play(&mut cached), play(&mut uncached));
+    // 27 observations: 3 envs × (reset + 7 steps) and one peek of 3. Env 0 misses its
+    // start, the peeked −2 and the −5; its 6 other observations are its start again (the
+    // +5 comes back). Env 1 misses its start, +1, the peeked +2 and +5, and hits 5 times.
+    // Env 2 walks +5 and only hits the view the peek fetched.
+    assert_eq!(
+        cached.view_cache_stats(),
+        ViewCacheStats {
+            hits: 12,
+            misses: 15
+        }
+    );
+    assert_eq!(
+        uncached.view_cache_stats(),
+        ViewCacheStats {
+            hits: 0,
+            misses: 27
+        }
+    );
+    // A new episode starts with an empty cache: the same scenes are fetched again.
+    let before = cached.view_cache_stats();
+    cached.reset(Some(3)).unwrap();
+    assert_eq!(cached.view_cache_stats().misses, before.misses + 3);
 }
 
 #[test]

@@ -226,6 +226,33 @@ def test_batch_env_same_seed_same_bytes_and_actions_checked() -> None:
         cs.BatchEnv(2, split="validation")
 
 
+def test_view_cache_copies_revisited_views_with_the_same_bytes_and_labels() -> None:
+    config = cs.SceneConfig(setup="occluder", resolution=32)
+    rng = np.random.default_rng(0)
+    plan = [rng.integers(0, 7, 4) for _ in range(9)]
+
+    def run(view_cache: int) -> tuple[list[bytes], cs.BatchEnv]:
+        env = cs.BatchEnv(4, config=config, steps=10, seed=2, view_cache=view_cache)
+        obs, labels = env.reset(seed=2)
+        out = [obs[k].tobytes() for k in ("rgb", "depth", "mask")] + [labels["object_visible_pixels"].tobytes()]
+        for actions in plan:
+            obs, labels = env.step(actions)
+            out += [obs[k].tobytes() for k in ("rgb", "depth", "mask")] + [labels["object_visible_pixels"].tobytes()]
+        return out, env
+
+    cached, env = run(8)
+    uncached, plain = run(0)
+    assert cached == uncached
+    assert env.view_cache == 8 and plain.view_cache == 0
+    # Random moves over 7 actions revisit views: some frames came from the cache.
+    stats = env.view_cache_stats()
+    assert stats["hits"] + stats["misses"] == 4 * 10
+    assert stats["hits"] > 0
+    assert plain.view_cache_stats() == {"hits": 0, "misses": 40}
+    with pytest.raises(OverflowError):
+        cs.BatchEnv(2, view_cache=-1)
+
+
 def test_heavy_calls_release_the_gil() -> None:
     config = cs.SceneConfig()
     window: dict[str, float] = {}

@@ -3,7 +3,8 @@
 //! Each env holds one scene, a current view and the episode's queries. Every episode runs
 //! exactly `steps` frames: `reset` gives frame 0 from a seeded random start view, and
 //! `steps − 1` calls of `step` give the rest. The current views of all envs are fetched
-//! from the [`FrameSource`] in one batch.
+//! from the [`FrameSource`] in one batch, except the views an env has already observed in
+//! its episode, which come from its view cache (byte-identical, see `view_cache`).
 
 use std::sync::Arc;
 
@@ -14,6 +15,7 @@ use crate::error::EpisodeError;
 use crate::frame_source::FrameSource;
 use crate::queries::Queries;
 use crate::step_labels::StepLabels;
+use crate::view_cache::{ViewCache, ViewCacheStats, DEFAULT_VIEW_CACHE};
 
 /// Scene indices of the test split start here; the train split uses `0..TEST_FIRST_INDEX`.
 pub const TEST_FIRST_INDEX: u64 = 1 << 40;
@@ -77,6 +79,9 @@ pub struct EnvConfig {
     pub seed: u64,
     /// Scene index range.
     pub split: Split,
+    /// Views kept per env for revisits within an episode (0: fetch every view from the
+    /// source). Memory: about `view_cache + 1` batches of frames (8 bytes per pixel).
+    pub view_cache: usize,
 }
 
 impl Default for EnvConfig {
@@ -93,6 +98,7 @@ impl Default for EnvConfig {
                 .collect(),
             seed: 0,
             split: Split::Train,
+            view_cache: DEFAULT_VIEW_CACHE,
         }
     }
 }
@@ -154,6 +160,7 @@ pub struct BatchEnv<S: FrameSource> {
     round: u64,
     frame: usize,
     envs: Vec<EnvState>,
+    cache: ViewCache,
 }
 
 impl<S: FrameSource> BatchEnv<S> {
@@ -175,6 +182,7 @@ impl<S: FrameSource> BatchEnv<S> {
             });
         }
         let rig = CameraRig::from_config(&scene_config);
+        let cache = ViewCache::new(config.view_cache);
         Ok(Self {
             seed: config.seed,
             scene_config,
@@ -184,6 +192,7 @@ impl<S: FrameSource> BatchEnv<S> {
             round: 0,
             frame: 0,
             envs: Vec::new(),
+            cache,
         })
     }
 
@@ -209,6 +218,13 @@ impl<S: FrameSource> BatchEnv<S> {
     #[must_use]
     pub fn source(&self) -> &S {
         &self.source
+    }
+
+    /// How many observed views came from the view cache and how many from the source,
+    /// since the env was built.
+    #[must_use]
+    pub fn view_cache_stats(&self) -> ViewCacheStats {
+        self.cache.stats()
     }
 
     /// The current frame number (0 right after `reset`).
@@ -267,6 +283,7 @@ impl<S: FrameSource> BatchEnv<S> {
             })
             .collect();
         self.frame = 0;
+        self.cache.clear(self.envs.len());
         let views = self.views();
         self.observe(&views)
     }
@@ -336,13 +353,14 @@ impl<S: FrameSource> BatchEnv<S> {
     }
 
     fn observe_at(&mut self, views: &[usize], frame: usize) -> Result<StepOutput, EpisodeError> {
-        let requests: Vec<(&Scene, usize)> = self
-            .envs
-            .iter()
-            .zip(views)
-            .map(|(e, &v)| (e.scene.as_ref(), v))
-            .collect();
-        let frames = self.source.frames(&self.rig, &requests)?;
+        let (envs, source, rig) = (&self.envs, &mut self.source, &self.rig);
+        let frames = self.cache.frames(views, |misses| {
+            let requests: Vec<(&Scene, usize)> = misses
+                .iter()
+                .map(|&k| (envs[k].scene.as_ref(), views[k]))
+                .collect();
+            source.frames(rig, &requests)
+        })?;
         let mut labels = StepLabels::with_capacity(self.envs.len(), self.scene_config.max_objects);
         let pixels = frames.pixels_per_view();
         for (k, (state, &view)) in self.envs.iter().zip(views).enumerate() {

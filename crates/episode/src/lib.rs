@@ -23,6 +23,7 @@ pub use success::{
     match_counts, match_counts_batch, success_rate, success_rate_batch, MatchCounts, ObjectGuess,
     DEFAULT_TOLERANCE_M,
 };
+pub use view_cache::{ViewCacheStats, DEFAULT_VIEW_CACHE};
 
 mod assignment;
 mod batch_env;
@@ -33,3 +34,4 @@ mod queries;
 mod returns;
 mod step_labels;
 mod success;
+mod view_cache;

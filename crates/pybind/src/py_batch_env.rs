@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use circumspect_episode::{
     BatchEnv, EnvConfig, FrameSource, LiveSource, Move, Split, StepLabels, StepOutput,
+    DEFAULT_VIEW_CACHE,
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -20,9 +21,11 @@ type DynEnv = BatchEnv<Box<dyn FrameSource>>;
 /// `num_envs` active-vision episodes stepped together.
 ///
 /// `BatchEnv(num_envs, config=SceneConfig(), steps=14, actions=(-5, -2, -1, 0, 1, 2, 5),
-/// seed=0, split="train", source="live", backend=None)`. Actions are ring moves (ints) or,
-/// with several elevation rings, `(d_azimuth, d_ring)` pairs. `source` is "live" (render on
-/// demand) or a dataset directory written by `circumspect dump`.
+/// seed=0, split="train", source="live", backend=None, view_cache=8)`. Actions are ring
+/// moves (ints) or, with several elevation rings, `(d_azimuth, d_ring)` pairs. `source` is
+/// "live" (render on demand) or a dataset directory written by `circumspect dump`.
+/// `view_cache` views per env are kept for revisits within an episode, so a view seen again
+/// is copied, not rendered again (byte-identical; 0 turns the cache off).
 ///
 /// `reset(seed=None)`, `step(actions)` and `peek(actions)` return `(obs, labels)`: `obs` =
 /// `{"rgb": uint8 [B,H,W,3], "depth": float32 [B,H,W], "mask": uint8 [B,H,W]}`, `labels` =
@@ -36,6 +39,14 @@ pub struct PyBatchEnv {
     source_info: String,
     /// Seconds (f64 bits) the last call spent in the Rust core, for overhead measurements.
     core_seconds: AtomicU64,
+}
+
+/// The error of a call on an env whose lock an earlier failure poisoned.
+fn poisoned() -> PyErr {
+    error(
+        Kind::EpisodeState,
+        "the env was poisoned by an earlier failure",
+    )
 }
 
 fn parse_moves(actions: &Bound<'_, PyAny>) -> PyResult<Vec<Move>> {
@@ -177,20 +188,15 @@ impl PyBatchEnv {
                 .store(start.elapsed().as_secs_f64().to_bits(), Ordering::Relaxed);
             out
         });
-        result.ok_or_else(|| {
-            error(
-                Kind::EpisodeState,
-                "the env was poisoned by an earlier failure",
-            )
-        })
+        result.ok_or_else(poisoned)
     }
 }
 
 #[pymethods]
 impl PyBatchEnv {
     #[new]
-    #[pyo3(signature = (num_envs, config = None, steps = 14, actions = None, seed = 0, split = "train", source = std::path::PathBuf::from("live"), backend = None),
-        text_signature = "(num_envs, config=None, steps=14, actions=None, seed=0, split='train', source='live', backend=None)")]
+    #[pyo3(signature = (num_envs, config = None, steps = 14, actions = None, seed = 0, split = "train", source = std::path::PathBuf::from("live"), backend = None, view_cache = DEFAULT_VIEW_CACHE),
+        text_signature = "(num_envs, config=None, steps=14, actions=None, seed=0, split='train', source='live', backend=None, view_cache=8)")]
     #[allow(clippy::too_many_arguments)] // mirrors the documented Python signature
     fn new(
         py: Python<'_>,
@@ -202,6 +208,7 @@ impl PyBatchEnv {
         split: &str,
         source: std::path::PathBuf,
         backend: Option<&str>,
+        view_cache: usize,
     ) -> PyResult<Self> {
         let config = config.map(|c| c.get().inner.clone()).unwrap_or_default();
         let mut env_config = EnvConfig {
@@ -209,6 +216,7 @@ impl PyBatchEnv {
             steps,
             seed,
             split: Split::from_name(split).py()?,
+            view_cache,
             ..EnvConfig::default()
         };
         if let Some(actions) = actions {
@@ -340,6 +348,23 @@ impl PyBatchEnv {
     #[getter]
     fn core_seconds(&self) -> f64 {
         f64::from_bits(self.core_seconds.load(Ordering::Relaxed))
+    }
+    /// Views kept per env for revisits within an episode (0: off).
+    #[getter]
+    fn view_cache(&self) -> usize {
+        self.env_config.view_cache
+    }
+    /// `{"hits": int, "misses": int}`: observed views copied from the view cache, and
+    /// fetched from the source (rendered or read), since the env was built.
+    fn view_cache_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        // Not through `with_env`: reading the counters must not overwrite `core_seconds`.
+        let stats = py
+            .detach(|| self.inner.lock().ok().map(|env| env.view_cache_stats()))
+            .ok_or_else(poisoned)?;
+        let dict = PyDict::new(py);
+        dict.set_item("hits", stats.hits)?;
+        dict.set_item("misses", stats.misses)?;
+        Ok(dict)
     }
     /// Frame number of the current episodes (0 after reset).
     fn frame(&self, py: Python<'_>) -> PyResult<usize> {

@@ -113,20 +113,111 @@ impl Frames {
     }
 }
 
+/// Up to this many objects, [`visible_pixels`] counts each id in its own vectorised pass;
+/// beyond, one histogram pass is cheaper.
+const COUNT_PASSES_UP_TO: usize = 12;
+
 /// Visible pixel count of each object `0..n_objects` in one view's instance mask.
 #[must_use]
 pub fn visible_pixels(mask_of_one_view: &[u8], n_objects: usize) -> Vec<u32> {
-    let mut histogram = [0u32; 256];
-    for &value in mask_of_one_view {
-        histogram[value as usize] += 1;
+    let n = n_objects.min(MAX_OBJECTS);
+    let mut counts = if n <= COUNT_PASSES_UP_TO {
+        // A compare-and-add per byte, which the compiler vectorises: a scene has a few
+        // objects, and a histogram's increments of the same bin (the ground, mostly) wait
+        // on each other.
+        (0..n)
+            .map(|id| count_equal(mask_of_one_view, (id + 1) as u8))
+            .collect()
+    } else {
+        histogram_counts(mask_of_one_view, n)
+    };
+    counts.resize(n_objects, 0);
+    counts
+}
+
+fn count_equal(mask: &[u8], value: u8) -> u32 {
+    // Byte-wide partial sums over blocks of 255 cannot overflow and keep the vector lanes
+    // narrow.
+    mask.chunks(255)
+        .map(|block| u32::from(block.iter().fold(0u8, |acc, &v| acc + u8::from(v == value))))
+        .sum()
+}
+
+/// Counts of mask values `1..=n`, from four interleaved histograms (independent increments).
+fn histogram_counts(mask: &[u8], n: usize) -> Vec<u32> {
+    let mut histograms = [[0u32; 256]; 4];
+    let mut quads = mask.chunks_exact(4);
+    for quad in &mut quads {
+        for (histogram, &value) in histograms.iter_mut().zip(quad) {
+            histogram[value as usize] += 1;
+        }
     }
-    (0..n_objects)
-        .map(|id| {
-            histogram
-                .get(id + 1)
-                .copied()
-                .filter(|_| id < MAX_OBJECTS)
-                .unwrap_or(0)
-        })
+    for &value in quads.remainder() {
+        histograms[0][value as usize] += 1;
+    }
+    (1..=n)
+        .map(|value| histograms.iter().map(|h| h[value]).sum())
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The plain definition: one histogram, read at `id + 1`.
+    fn reference(mask: &[u8], n_objects: usize) -> Vec<u32> {
+        let mut histogram = [0u32; 256];
+        for &v in mask {
+            histogram[v as usize] += 1;
+        }
+        (0..n_objects)
+            .map(|id| {
+                if id < MAX_OBJECTS {
+                    histogram[id + 1]
+                } else {
+                    0
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn both_counting_paths_agree_with_the_histogram_definition() {
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (state >> 33) as u32
+        };
+        for len in [0, 1, 3, 254, 255, 256, 511, 4096, 16_384, 16_387] {
+            for n_objects in [
+                0,
+                1,
+                6,
+                COUNT_PASSES_UP_TO,
+                COUNT_PASSES_UP_TO + 1,
+                253,
+                260,
+            ] {
+                // Mostly ground and sky, some objects, every value possible.
+                let mask: Vec<u8> = (0..len)
+                    .map(|_| match next() % 8 {
+                        0..=3 => MASK_GROUND,
+                        4 => MASK_BACKGROUND,
+                        5 => MASK_OCCLUDER,
+                        _ => next() as u8,
+                    })
+                    .collect();
+                assert_eq!(
+                    visible_pixels(&mask, n_objects),
+                    reference(&mask, n_objects),
+                    "len {len}, {n_objects} objects"
+                );
+            }
+        }
+        // One value repeated past a block of 255 (the byte-wide partial sums).
+        assert_eq!(visible_pixels(&[1; 1000], 1), vec![1000]);
+        assert_eq!(histogram_counts(&[2; 1001], 3), vec![0, 1001, 0]);
+    }
 }

@@ -64,8 +64,10 @@ def make_env(
     source: str = "live",
     backend: str | None = None,
     actions: tuple[int, ...] = DEFAULT_ACTIONS,
+    view_cache: int = 8,
 ) -> cs.BatchEnv:
-    """A ``circumspect.BatchEnv`` of ``num_envs`` square ``resolution``² episodes of ``steps`` frames."""
+    """A ``circumspect.BatchEnv`` of ``num_envs`` square ``resolution``² episodes of ``steps`` frames,
+    keeping ``view_cache`` views per env so that revisited views are copied, not rendered again."""
     config = cs.SceneConfig(
         setup=setup, min_objects=min_objects, max_objects=max_objects, resolution=(resolution, resolution)
     )
@@ -78,6 +80,7 @@ def make_env(
         split=split,
         source=source,
         backend=backend,
+        view_cache=view_cache,
     )
 
 

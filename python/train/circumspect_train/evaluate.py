@@ -57,6 +57,9 @@ class EvalArgs:
     """``live`` or a dataset directory."""
     backend: str | None = None
     """Renderer backend passed to the env."""
+    view_cache: int = 8
+    """Views kept per env for revisits (``BatchEnv(view_cache=...)``); the oracle's lookahead
+    and revisits are copied, not rendered again. 0 renders every frame."""
     device: str = "auto"
     """``auto`` (CUDA if available), ``cpu`` or ``cuda[:N]``."""
     threads: int = 2
@@ -211,6 +214,7 @@ def evaluate(args: EvalArgs) -> dict[str, Any]:
         split="test",
         source=args.source,
         backend=args.backend,
+        view_cache=args.view_cache,
     )
     results: dict[str, Any] = {
         "checkpoint": str(ckpt_path),

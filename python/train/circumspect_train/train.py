@@ -76,6 +76,9 @@ class Args:
     """``live`` (render on demand, reseeded per update) or a dataset directory (in order; one process)."""
     backend: str | None = None
     """Renderer backend passed to the env (None = its default)."""
+    view_cache: int = 8
+    """Views kept per env for revisits within an episode (``BatchEnv(view_cache=...)``): a view
+    seen again is copied, not rendered again (same bytes). 0 renders every frame."""
     preset: str = "small"
     """Model sizes: ``small`` (2-core CPU) or ``paper`` (GPU)."""
     cnn_channels: tuple[int, ...] | None = None
@@ -191,6 +194,14 @@ def set_rng_states(states: dict[str, Any], action_rng: torch.Generator) -> None:
     if torch.cuda.is_available() and states["cuda"]:
         torch.cuda.set_rng_state_all(states["cuda"])
     action_rng.set_state(states["action"])
+
+
+def view_cache_hit_share(envs: list[cs.BatchEnv]) -> float:
+    """The share of observed views that the envs copied from their view caches."""
+    stats = [env.view_cache_stats() for env in envs]
+    hits = sum(s["hits"] for s in stats)
+    total = hits + sum(s["misses"] for s in stats)
+    return hits / total if total else 0.0
 
 
 def timed_step(env: cs.BatchEnv, actions: np.ndarray) -> tuple[tuple[Any, Any], float]:
@@ -310,6 +321,7 @@ def train(args: Args) -> Path:
             split="train",
             source=args.source,
             backend=args.backend,
+            view_cache=args.view_cache,
         )
         for _ in range(groups)
     ]
@@ -461,6 +473,7 @@ def train(args: Args) -> Path:
             "env_time_share": timer["env"] / timer["total"] if timer["total"] else 0.0,
             "env_busy_share": timer["env_busy"] / timer["total"] if timer["total"] else 0.0,
             "env_groups": groups,
+            "view_cache_hit_share": view_cache_hit_share(envs),
             "world_size": ranks.world_size,
             "ranks_in_sync": in_sync,
             "device": str(device),
