@@ -372,6 +372,7 @@ def test_train_then_eval_smoke(tmp_path: Path) -> None:
     hist = results["policies"]["static+2"]["action_histogram"]
     assert hist["2"] == 2 * (STEPS - 1) and sum(hist.values()) == hist["2"]
     assert (out / "success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "delta.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "oracle" in proc.stdout
 
 
@@ -463,6 +464,7 @@ def test_demo_quick(tmp_path: Path) -> None:
         rows = read_success_csv(out / setup / "success.csv")
         assert len(rows) == 7
         assert (out / setup / "success.png").is_file()
+        assert (out / setup / "delta.png").is_file()
     summary = read_success_csv(out / "summary.csv")
     assert len(summary) == 1 + 2 * 6
     assert "demo finished" in proc.stdout

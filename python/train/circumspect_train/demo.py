@@ -2,7 +2,7 @@
 
 ``circumspect-demo --out results/`` trains one model per setup (plain, occluder) on live
 scenes, evaluates random, static +1/+2/+5, greedy and oracle on held-out scenes, writes
-``results/<setup>/`` (success.csv, streams.csv, eval.json, success.png) plus
+``results/<setup>/`` (success.csv, streams.csv, eval.json, success.png, delta.png) plus
 ``results/summary.csv`` / ``summary.json``, and prints the success-rate tables. The defaults
 fit in about 15 minutes on a 2-core CPU; ``--quick`` runs a few updates only (for tests).
 """
@@ -47,8 +47,8 @@ class DemoArgs:
     """Most objects per scene."""
     eps_end: float = 0.1
     """ε reached after ``updates`` updates: the demo's ε decay is eps_end**(1/updates)."""
-    eval_episodes: int = 32
-    """Held-out episodes per policy."""
+    eval_episodes: int = 256
+    """Held-out episodes per policy (about 30 s per setup for all six policies on 2 cores)."""
     eval_seed: int = 0
     """Seed of the held-out scene sequence."""
     quick: bool = False

@@ -7,7 +7,8 @@ with the statistics of the current frame's batch of episodes, as in training
 (:meth:`SceneModel.use_batch_statistics`). After each of the T frames
 we record the enumerate stream's success rate (``circumspect.success_rate_batch``, positions
 in the current camera-base frame) and every stream's accuracy or error. Written as
-``success.csv``, ``streams.csv``, ``eval.json`` and the plot ``success.png``.
+``success.csv``, ``streams.csv``, ``eval.json`` and the plots ``success.png`` (success rate) and
+``delta.png`` (mean δ) against frames seen.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from circumspect_train import checkpoint, streams
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import frame_tensor, make_env
 from circumspect_train.model import HeadOutputs, LstmState, SceneModel
-from circumspect_train.plots import plot_success
+from circumspect_train.plots import plot_delta, plot_success
 
 POLICIES = ("random", "static+1", "static+2", "static+5", "greedy", "oracle")
 
@@ -40,7 +41,7 @@ class EvalArgs:
     checkpoint: str = "runs/circumspect__plain__s1/checkpoint.pt"
     """Checkpoint written by ``circumspect-train``."""
     out: str = "results"
-    """Output directory for success.csv, streams.csv, eval.json and success.png."""
+    """Output directory for success.csv, streams.csv, eval.json, success.png and delta.png."""
     policies: tuple[str, ...] = POLICIES
     """Policies to evaluate (any of random, static+1, static+2, static+5, static+K, greedy, oracle)."""
     episodes: int = 64
@@ -158,7 +159,7 @@ def evaluate_policy(
 
 
 def write_results(results: dict[str, Any], out_dir: Path, title: str) -> None:
-    """success.csv, streams.csv, eval.json and success.png under ``out_dir``."""
+    """success.csv, streams.csv, eval.json, success.png and delta.png under ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     policies = results["policies"]
     steps = results["steps"]
@@ -178,15 +179,18 @@ def write_results(results: dict[str, Any], out_dir: Path, title: str) -> None:
                 writer.writerow([policy, metric, f"{mean:.4f}", f"{arr[0]:.4f}", f"{arr[-1]:.4f}"])
     (out_dir / "eval.json").write_text(json.dumps(results, indent=2))
     plot_success({p: r["success_rate"] for p, r in policies.items()}, out_dir / "success.png", title)
+    plot_delta({p: r["delta"] for p, r in policies.items()}, out_dir / "delta.png", title)
 
 
 def format_table(results: dict[str, Any]) -> str:
-    """The success-rate table (policies × frames) as aligned text."""
+    """The success-rate and mean-δ tables (policies × frames) as aligned text."""
     steps = results["steps"]
     head = f"{'policy':<10}" + "".join(f"{i + 1:>6}" for i in range(steps))
-    lines = [head]
-    for policy, res in results["policies"].items():
-        lines.append(f"{policy:<10}" + "".join(f"{v:6.3f}" for v in res["success_rate"]))
+    lines = []
+    for key, caption in (("success_rate", "success rate"), ("delta", "mean δ (sum of stream losses)")):
+        lines += [f"{caption}, after each frame:", head]
+        for policy, res in results["policies"].items():
+            lines.append(f"{policy:<10}" + "".join(f"{v:6.3f}" if v < 10 else f"{v:6.2f}" for v in res[key]))
     return "\n".join(lines)
 
 
