@@ -411,6 +411,12 @@ def test_resume_continues_the_same_run(tmp_path: Path) -> None:
         assert float(state["step"]) == float(opt_b[index]["step"]) == 4.0
         torch.testing.assert_close(opt_b[index]["exp_avg"], state["exp_avg"], rtol=0, atol=1e-6)
         torch.testing.assert_close(opt_b[index]["exp_avg_sq"], state["exp_avg_sq"], rtol=0, atol=1e-8)
+    # The resumed run appended its TensorBoard log; a fresh run under the same name replaces
+    # the run: one log, its own metrics only.
+    assert len(list(resumed.glob("events.out.tfevents.*"))) == 2
+    again = train(tiny_args(tmp_path, run_name="resumed", updates=1))
+    assert len(list(again.glob("events.out.tfevents.*"))) == 1
+    assert [json.loads(line)["update"] for line in (again / "metrics.jsonl").read_text().splitlines()] == [1]
 
 
 def test_env_groups_overlap_gives_the_same_run_every_time(tmp_path: Path) -> None:

@@ -353,6 +353,12 @@ def train(args: Args) -> Path:
     writer = None
     if ranks.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
+        if not args.resume:
+            # A fresh run under an existing name replaces that run (its checkpoint and
+            # metrics are overwritten below): its old TensorBoard logs would show beside the
+            # new ones under the same steps.
+            for old in run_dir.glob("events.out.tfevents.*"):
+                old.unlink()
         (run_dir / "args.json").write_text(json.dumps(asdict(args), indent=2))
         writer = SummaryWriter(str(run_dir), purge_step=start_update if args.resume else None)
         kept = []
