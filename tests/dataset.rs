@@ -77,6 +77,29 @@ fn dataset_episodes_equal_live_episodes() {
         reader.scene(2).unwrap(),
         generate_scene(&config(), 5, 2).unwrap()
     );
+    // Decompressed chunks are kept: reading the scene's views again, in another order,
+    // decompresses nothing more and gives the same bytes.
+    let views: Vec<usize> = (0..8).collect();
+    let first = reader.frames(2, &views).unwrap();
+    let decompressed = reader.chunks_decompressed();
+    assert!(
+        (1..=3).contains(&decompressed),
+        "{decompressed} chunks for one small scene"
+    );
+    let backwards: Vec<usize> = views.iter().rev().copied().collect();
+    let again = reader.frames(2, &backwards).unwrap();
+    assert_eq!(reader.chunks_decompressed(), decompressed);
+    let n = again.pixels_per_view();
+    for (k, &v) in backwards.iter().enumerate() {
+        assert_eq!(
+            again.mask[k * n..(k + 1) * n],
+            first.mask[v * n..(v + 1) * n]
+        );
+        assert_eq!(
+            again.rgb[3 * k * n..3 * (k + 1) * n],
+            first.rgb[3 * v * n..3 * (v + 1) * n]
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

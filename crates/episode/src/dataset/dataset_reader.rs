@@ -1,5 +1,10 @@
 //! `DatasetReader`: scenes and frames of a dump directory, read through the MCAP indexes so
 //! that only the chunks holding the asked-for (scene, view) pairs are read and decompressed.
+//!
+//! A chunk (1 MiB) holds several views of a scene, and an episode reads one view of its
+//! scene after another, so decompressed chunks are kept (least recently used first out,
+//! up to `CHUNK_CACHE_BYTES`): each chunk is decompressed once per stay in the cache instead
+//! of once per view.
 
 use std::collections::VecDeque;
 use std::fs::File;
@@ -9,7 +14,7 @@ use std::sync::Arc;
 
 use circumspect_render::Frames;
 use circumspect_scene::{Scene, SceneConfig};
-use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
+use mcap::records::{op, Record};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 use prost::Message as _;
 
@@ -23,6 +28,17 @@ use crate::error::EpisodeError;
 
 /// Shard indexes (MCAP summaries) kept open at once.
 const CACHED_SHARDS: usize = 4;
+/// Decompressed message bytes kept at once (see the module doc): 128 chunks, enough for
+/// every env of a 64-env batch to find its last chunk again.
+const CHUNK_CACHE_BYTES: usize = 128 << 20;
+
+/// The messages of one decompressed chunk: `(log time, topic, data)` in file order.
+struct DecodedChunk {
+    shard: usize,
+    offset: u64,
+    messages: Vec<(u64, Arc<str>, Vec<u8>)>,
+    bytes: usize,
+}
 
 struct OpenShard {
     shard: usize,
@@ -38,7 +54,10 @@ pub struct DatasetReader {
     config: SceneConfig,
     depth: DepthEncoding,
     open: VecDeque<OpenShard>,
-    chunk: Vec<u8>,
+    /// Decompressed chunks, least recently used first.
+    chunks: VecDeque<DecodedChunk>,
+    chunk_bytes: usize,
+    decompressed: u64,
 }
 
 impl DatasetReader {
@@ -61,8 +80,17 @@ impl DatasetReader {
             config,
             depth,
             open: VecDeque::new(),
-            chunk: Vec::new(),
+            chunks: VecDeque::new(),
+            chunk_bytes: 0,
+            decompressed: 0,
         })
+    }
+
+    /// How many chunks this reader has decompressed so far (each read of one that was not
+    /// in its cache counts), for measurements and tests of the cache.
+    #[must_use]
+    pub fn chunks_decompressed(&self) -> u64 {
+        self.decompressed
     }
 
     /// The dump directory.
@@ -124,7 +152,7 @@ impl DatasetReader {
     /// missing, truncated or foreign.
     pub fn ground_truth_json(&mut self, index: u64) -> Result<String, EpisodeError> {
         let t = log_time_ns(index, 0);
-        let messages = self.read_messages(index, &[TOPIC_GROUND_TRUTH], t, t + 1)?;
+        let messages = self.messages_at(index, &[TOPIC_GROUND_TRUTH], t)?;
         let (path, found) = messages;
         let data = found
             .into_iter()
@@ -181,7 +209,7 @@ impl DatasetReader {
     ) -> Result<(), EpisodeError> {
         let t = log_time_ns(index, view);
         let (path, messages) =
-            self.read_messages(index, &[TOPIC_COLOR, TOPIC_DEPTH, TOPIC_MASK], t, t + 1)?;
+            self.messages_at(index, &[TOPIC_COLOR, TOPIC_DEPTH, TOPIC_MASK], t)?;
         let bad =
             |reason: String| dataset_error(&path, format!("scene {index} view {view}: {reason}"));
         let (mut rgb, mut depth, mut mask) = (None, None, None);
@@ -306,54 +334,101 @@ impl DatasetReader {
         Ok(self.open.len() - 1)
     }
 
-    /// Messages of `topics` with log times in `[start, end)` from scene `index`'s shard:
-    /// the shard path and `(topic, data)` pairs in log-time order.
-    fn read_messages(
+    /// Messages of `topics` with log time `t` from scene `index`'s shard: the shard path and
+    /// `(topic, data)` pairs in file order, from every chunk whose time range holds `t`.
+    fn messages_at(
         &mut self,
         index: u64,
         topics: &[&str],
-        start: u64,
-        end: u64,
+        t: u64,
     ) -> Result<(PathBuf, Vec<(String, Vec<u8>)>), EpisodeError> {
         let slot = self.shard(index)?;
-        let mut chunk = std::mem::take(&mut self.chunk);
-        let shard = &mut self.open[slot];
-        let path = shard.path.clone();
-        let err = |e: mcap::McapError| dataset_error(&path, e.to_string());
-        let options = IndexedReaderOptions::new()
-            .include_topics(topics.iter().copied())
-            .starting_at(start)
-            .ending_before(end);
-        let mut reader = IndexedReader::new_with_options(&shard.summary, options).map_err(err)?;
+        let path = self.open[slot].path.clone();
+        let summary = Arc::clone(&self.open[slot].summary);
         let mut out = Vec::new();
-        while let Some(event) = reader.next_event() {
-            match event.map_err(err)? {
-                IndexedReadEvent::ReadChunkRequest { offset, length } => {
-                    chunk.resize(length, 0);
-                    shard
-                        .file
-                        .seek(SeekFrom::Start(offset))
-                        .and_then(|_| shard.file.read_exact(&mut chunk))
-                        .map_err(|e| {
-                            dataset_error(&path, format!("reading chunk at {offset}: {e}"))
-                        })?;
-                    reader
-                        .insert_chunk_record_data(offset, &chunk)
-                        .map_err(err)?;
-                }
-                IndexedReadEvent::Message { header, data } => {
-                    let topic = shard
-                        .summary
-                        .channels
-                        .get(&header.channel_id)
-                        .map(|c| c.topic.clone())
-                        .unwrap_or_default();
-                    out.push((topic, data.to_vec()));
+        for chunk in summary
+            .chunk_indexes
+            .iter()
+            .filter(|c| c.message_start_time <= t && t <= c.message_end_time)
+        {
+            let cached = self.chunk(slot, chunk)?;
+            let decoded = &self.chunks[cached];
+            for (time, topic, data) in &decoded.messages {
+                if *time == t && topics.contains(&&**topic) {
+                    out.push((topic.to_string(), data.clone()));
                 }
             }
         }
-        self.chunk = chunk;
         Ok((path, out))
+    }
+
+    /// The position in the cache of the decompressed `chunk` of open shard `slot`, reading and
+    /// decompressing it (and evicting the least recently used chunks) when it is not there.
+    fn chunk(
+        &mut self,
+        slot: usize,
+        chunk: &mcap::records::ChunkIndex,
+    ) -> Result<usize, EpisodeError> {
+        let shard = self.open[slot].shard;
+        let key = (shard, chunk.chunk_start_offset);
+        if let Some(hit) = self
+            .chunks
+            .iter()
+            .position(|c| (c.shard, c.offset) == key)
+            .and_then(|pos| self.chunks.remove(pos))
+        {
+            // The most recently used goes to the back.
+            self.chunks.push_back(hit);
+            return Ok(self.chunks.len() - 1);
+        }
+        let open = &mut self.open[slot];
+        let path = open.path.clone();
+        let offset = chunk.chunk_start_offset;
+        let bad = |reason: String| dataset_error(&path, format!("chunk at {offset}: {reason}"));
+        // Record: opcode (1 byte), length (u64 LE), body; `check_summary_bounds` has checked
+        // that it lies inside the file and the chunk length against the writer's.
+        let mut record =
+            vec![0u8; usize::try_from(chunk.chunk_length).map_err(|e| bad(e.to_string()))?];
+        open.file
+            .seek(SeekFrom::Start(offset))
+            .and_then(|_| open.file.read_exact(&mut record))
+            .map_err(|e| bad(format!("reading: {e}")))?;
+        if record.first() != Some(&op::CHUNK) {
+            return Err(bad("not a chunk record".into()));
+        }
+        let body = record.get(9..).unwrap_or_default();
+        let Record::Chunk { header, data } =
+            mcap::read::parse_record(op::CHUNK, body).map_err(|e| bad(e.to_string()))?
+        else {
+            return Err(bad("not a chunk record".into()));
+        };
+        let mut messages = Vec::new();
+        let mut bytes = 0;
+        for record in mcap::read::ChunkReader::new(header, &data).map_err(|e| bad(e.to_string()))? {
+            if let Record::Message { header, data } = record.map_err(|e| bad(e.to_string()))? {
+                let topic: Arc<str> = open
+                    .summary
+                    .channels
+                    .get(&header.channel_id)
+                    .map_or_else(|| Arc::from(""), |c| Arc::from(c.topic.as_str()));
+                bytes += data.len();
+                messages.push((header.log_time, topic, data.into_owned()));
+            }
+        }
+        while !self.chunks.is_empty() && self.chunk_bytes + bytes > CHUNK_CACHE_BYTES {
+            if let Some(old) = self.chunks.pop_front() {
+                self.chunk_bytes -= old.bytes;
+            }
+        }
+        self.chunk_bytes += bytes;
+        self.decompressed += 1;
+        self.chunks.push_back(DecodedChunk {
+            shard,
+            offset,
+            messages,
+            bytes,
+        });
+        Ok(self.chunks.len() - 1)
     }
 }
 
