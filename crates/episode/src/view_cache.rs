@@ -9,9 +9,9 @@
 //! revisit a view. The cache keeps at most `capacity` views per env, dropping the least
 //! recently observed one; `BatchEnv` clears it at every reset. Cached views live in the
 //! batches the source returned (shared, not copied), and every answer is one copy of its
-//! views, so a call costs one memory copy of the batch and renders only the misses. It does not render, read
-//! files, or compute labels, and knows nothing of scenes: the env index and the view index
-//! are its whole key.
+//! views, so a call costs one memory copy of the batch and fetches only the misses. It does
+//! not render, read files, or compute labels, and knows nothing of scenes: the env index and
+//! the view index are its whole key.
 
 use std::sync::Arc;
 
@@ -126,26 +126,22 @@ impl ViewCache {
         slots: &[Option<usize>],
         fresh: Option<&Frames>,
     ) -> Result<Frames, EpisodeError> {
-        let sizes = slots
+        // Every cached batch passed this check when it came in, so one of them stands for
+        // all; only the fresh one can differ.
+        let cached = slots
             .iter()
             .enumerate()
-            .filter_map(|(env, slot)| slot.map(|i| &*self.envs[env][i].batch))
-            .chain(fresh)
-            .map(|f| (f.width, f.height));
-        let mut size = None;
-        for s in sizes {
-            match size {
-                None => size = Some(s),
-                Some(first) if first != s => {
-                    return Err(frames_error(format!(
-                        "the source returned {}×{} views, the cached views are {}×{}",
-                        s.0, s.1, first.0, first.1
-                    )));
-                }
-                Some(_) => {}
+            .find_map(|(env, slot)| slot.map(|i| &*self.envs[env][i].batch));
+        let (width, height) = match (cached, fresh) {
+            (Some(c), Some(f)) if (c.width, c.height) != (f.width, f.height) => {
+                return Err(frames_error(format!(
+                    "the source returned {}×{} views, the cached views are {}×{}",
+                    f.width, f.height, c.width, c.height
+                )));
             }
-        }
-        let (width, height) = size.unwrap_or((0, 0));
+            (Some(f), _) | (None, Some(f)) => (f.width, f.height),
+            (None, None) => (0, 0),
+        };
         let pixels = width as usize * height as usize;
         let count = slots.len();
         let mut out = Frames {

@@ -32,11 +32,12 @@ const CACHED_SHARDS: usize = 4;
 /// every env of a 64-env batch to find its last chunk again.
 const CHUNK_CACHE_BYTES: usize = 128 << 20;
 
-/// The messages of one decompressed chunk: `(log time, topic, data)` in file order.
+/// The messages of one decompressed chunk: `(log time, channel id, data)` in file order
+/// (channel ids are those of its shard's summary).
 struct DecodedChunk {
     shard: usize,
     offset: u64,
-    messages: Vec<(u64, Arc<str>, Vec<u8>)>,
+    messages: Vec<(u64, u16, Vec<u8>)>,
     bytes: usize,
 }
 
@@ -353,9 +354,14 @@ impl DatasetReader {
         {
             let cached = self.chunk(slot, chunk)?;
             let decoded = &self.chunks[cached];
-            for (time, topic, data) in &decoded.messages {
-                if *time == t && topics.contains(&&**topic) {
-                    out.push((topic.to_string(), data.clone()));
+            for (time, channel, data) in &decoded.messages {
+                if *time != t {
+                    continue;
+                }
+                if let Some(c) = summary.channels.get(channel) {
+                    if topics.contains(&c.topic.as_str()) {
+                        out.push((c.topic.clone(), data.clone()));
+                    }
                 }
             }
         }
@@ -406,13 +412,8 @@ impl DatasetReader {
         let mut bytes = 0;
         for record in mcap::read::ChunkReader::new(header, &data).map_err(|e| bad(e.to_string()))? {
             if let Record::Message { header, data } = record.map_err(|e| bad(e.to_string()))? {
-                let topic: Arc<str> = open
-                    .summary
-                    .channels
-                    .get(&header.channel_id)
-                    .map_or_else(|| Arc::from(""), |c| Arc::from(c.topic.as_str()));
                 bytes += data.len();
-                messages.push((header.log_time, topic, data.into_owned()));
+                messages.push((header.log_time, header.channel_id, data.into_owned()));
             }
         }
         while !self.chunks.is_empty() && self.chunk_bytes + bytes > CHUNK_CACHE_BYTES {
