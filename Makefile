@@ -15,6 +15,8 @@ SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 SYSPKGS := mesa-vulkan-drivers libvulkan1 libegl1 libgl1-mesa-dri libegl-mesa0
 CARGO   ?= cargo
 RESULTS ?= results
+# .venv is 6 GiB once torch is in; pip needs a little more while it installs.
+VENV_DISK_GIB ?= 7
 # Mesa's EGL probe complains on stderr when there is no runtime dir (headless machines, CI).
 export XDG_RUNTIME_DIR ?= /tmp/xdg-runtime-$(shell id -u)
 $(shell mkdir -p -m 0700 $(XDG_RUNTIME_DIR))
@@ -48,6 +50,12 @@ venv: .stamps/venv
 .stamps/venv: requirements-dev.txt
 	@mkdir -p .stamps
 	@[ -x $(PY) ] || python3 -m venv $(VENV)
+	@$(PY) -c 'import torch' 2>/dev/null || { \
+	  free=$$(df -Pk $(VENV) | awk 'NR==2{print int($$4/1048576)}'); \
+	  if [ "$$free" -lt $(VENV_DISK_GIB) ]; then \
+	    echo "error: $$free GiB free where $(VENV) lives; the Python packages (torch from PyPI brings its CUDA libraries) need about $(VENV_DISK_GIB) GiB, and a fresh 'make test' about 9 GiB in all. Free some space and run make again." >&2; \
+	    exit 1; \
+	  fi; }
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q -r requirements-dev.txt
 	@touch $@
