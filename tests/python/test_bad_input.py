@@ -64,8 +64,17 @@ def test_scene_config_from_json_rejects_garbage() -> None:
 def test_generate_scene_bad_arguments() -> None:
     with pytest.raises(TypeError):
         cs.generate_scene("plain", 0, 0)  # type: ignore[arg-type]
-    with pytest.raises(OverflowError):
+    # Negative or oversized integers name the argument (pyo3 alone raises a bare OverflowError).
+    with pytest.raises(cs.InvalidInputError, match=r"`seed`.*got -1"):
         cs.generate_scene(cs.SceneConfig(), -1, 0)
+    with pytest.raises(cs.InvalidInputError, match=r"`index`.*got 18446744073709551616"):
+        cs.generate_scene(cs.SceneConfig(), 0, 2**64)
+    with pytest.raises(cs.InvalidInputError, match=r"`indices\[2\]`.*got -5"):
+        cs.generate_scenes_batch(cs.SceneConfig(), 0, [0, 1, -5])
+    with pytest.raises(TypeError, match="indices"):
+        cs.generate_scenes_batch(cs.SceneConfig(), 0, "012")
+    # The largest value still goes through: only the range of the type is checked here.
+    assert cs.generate_scene(cs.SceneConfig(resolution=32), 2**64 - 1, 0).seed == 2**64 - 1
     # A config that cannot be satisfied in the area is rejected before any work.
     with pytest.raises(cs.ConfigError, match="area_radius_m"):
         cs.SceneConfig(setup="occluder", area_radius_m=0.3)
@@ -108,6 +117,13 @@ def test_batch_env_bad_construction() -> None:
         cs.BatchEnv(0)
     with pytest.raises(cs.InvalidInputError, match="steps"):
         cs.BatchEnv(1, steps=0)
+    for name in ("steps", "seed", "view_cache"):
+        with pytest.raises(cs.InvalidInputError, match=rf"`{name}`.*got -1"):
+            cs.BatchEnv(1, **{name: -1})
+    with pytest.raises(cs.InvalidInputError, match=r"`num_envs`.*got -2"):
+        cs.BatchEnv(-2)
+    with pytest.raises(TypeError, match="num_envs"):
+        cs.BatchEnv("2")  # type: ignore[arg-type]
     with pytest.raises(cs.InvalidInputError, match="actions"):
         cs.BatchEnv(1, actions=())
     with pytest.raises(cs.InvalidInputError, match="actions"):
@@ -145,6 +161,16 @@ def test_batch_env_bad_actions(actions: object, needle: str) -> None:
         env.step(actions)
     _no_panic(excinfo)
     assert env.frame() == 0
+
+
+def test_batch_env_reset_with_a_negative_seed_names_it_and_keeps_the_episode() -> None:
+    env = cs.BatchEnv(2, config=cs.SceneConfig(resolution=16), steps=3)
+    obs, _ = env.reset(seed=4)
+    env.step(np.array([0, 1]))
+    with pytest.raises(cs.InvalidInputError, match=r"`seed`.*got -3") as excinfo:
+        env.reset(seed=-3)
+    _no_panic(excinfo)
+    assert env.frame() == 1
 
 
 @pytest.mark.parametrize(

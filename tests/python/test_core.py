@@ -249,7 +249,7 @@ def test_view_cache_copies_revisited_views_with_the_same_bytes_and_labels() -> N
     assert stats["hits"] + stats["misses"] == 4 * 10
     assert stats["hits"] > 0
     assert plain.view_cache_stats() == {"hits": 0, "misses": 40}
-    with pytest.raises(OverflowError):
+    with pytest.raises(cs.InvalidInputError, match="view_cache"):
         cs.BatchEnv(2, view_cache=-1)
 
 

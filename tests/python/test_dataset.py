@@ -192,6 +192,10 @@ def test_missing_truncated_and_foreign_files_raise_dataset_error(tmp_path: Path,
     (foreign / "shard-00001.mcap").write_bytes(b"not an mcap file at all" * 100)
     with pytest.raises(cs.DatasetError, match="shard-00001"):
         cs.Dataset(foreign).scene(2)
+    with pytest.raises(cs.InvalidInputError, match=r"`index`.*got -1"):
+        cs.Dataset(dumped).scene(-1)
+    with pytest.raises(cs.InvalidInputError, match=r"`views\[1\]`.*got -2"):
+        cs.Dataset(dumped).views(0, views=[0, -2])
     (foreign / "manifest.json").write_text("{ nope")
     with pytest.raises(cs.DatasetError, match="manifest"):
         cs.Dataset(foreign)

@@ -109,7 +109,11 @@ impl PyDataset {
     }
 
     /// Scene `index`'s ground truth, read from its shard. Releases the GIL.
-    fn scene(&self, py: Python<'_>, index: u64) -> PyResult<PyScene> {
+    fn scene(
+        &self,
+        py: Python<'_>,
+        #[pyo3(from_py_with = crate::args::index)] index: u64,
+    ) -> PyResult<PyScene> {
         let scene = self.with_reader(py, |r| r.scene(index))?;
         Ok(PyScene {
             scene: Arc::new(scene),
@@ -124,8 +128,8 @@ impl PyDataset {
     fn views<'py>(
         &self,
         py: Python<'py>,
-        index: u64,
-        views: Option<Vec<usize>>,
+        #[pyo3(from_py_with = crate::args::index)] index: u64,
+        #[pyo3(from_py_with = crate::args::optional_views)] views: Option<Vec<usize>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let views = views.unwrap_or_else(|| (0..self.config.total_views()).collect());
         if let Some(&bad) = views.iter().find(|&&v| v >= self.config.total_views()) {

@@ -8,6 +8,7 @@
 use circumspect_scene::{Colour, Shape};
 use pyo3::prelude::*;
 
+mod args;
 mod arrays;
 mod dataset;
 mod errors;

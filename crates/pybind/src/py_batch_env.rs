@@ -200,15 +200,15 @@ impl PyBatchEnv {
     #[allow(clippy::too_many_arguments)] // mirrors the documented Python signature
     fn new(
         py: Python<'_>,
-        num_envs: usize,
+        #[pyo3(from_py_with = crate::args::num_envs)] num_envs: usize,
         config: Option<&Bound<'_, PySceneConfig>>,
-        steps: usize,
+        #[pyo3(from_py_with = crate::args::steps)] steps: usize,
         actions: Option<&Bound<'_, PyAny>>,
-        seed: u64,
+        #[pyo3(from_py_with = crate::args::seed)] seed: u64,
         split: &str,
         source: std::path::PathBuf,
         backend: Option<&str>,
-        view_cache: usize,
+        #[pyo3(from_py_with = crate::args::view_cache)] view_cache: usize,
     ) -> PyResult<Self> {
         let config = config.map(|c| c.get().inner.clone()).unwrap_or_default();
         let mut env_config = EnvConfig {
@@ -241,7 +241,11 @@ impl PyBatchEnv {
 
     /// Start new episodes (optionally re-seeding the scene sequence) → `(obs, labels)`.
     #[pyo3(signature = (seed = None))]
-    fn reset<'py>(&self, py: Python<'py>, seed: Option<u64>) -> PyResult<Bound<'py, PyTuple>> {
+    fn reset<'py>(
+        &self,
+        py: Python<'py>,
+        #[pyo3(from_py_with = crate::args::optional_seed)] seed: Option<u64>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
         let out = self.with_env(py, |env| env.reset(seed))?.py()?;
         output(py, out)
     }

@@ -277,8 +277,8 @@ impl PyScene {
 pub fn generate_scene(
     py: Python<'_>,
     config: &PySceneConfig,
-    seed: u64,
-    index: u64,
+    #[pyo3(from_py_with = crate::args::seed)] seed: u64,
+    #[pyo3(from_py_with = crate::args::index)] index: u64,
 ) -> PyResult<PyScene> {
     let inner = config.inner.clone();
     let scene = py
@@ -297,8 +297,8 @@ pub fn generate_scene(
 pub fn generate_scenes_batch<'py>(
     py: Python<'py>,
     config: &PySceneConfig,
-    seed: u64,
-    indices: Vec<u64>,
+    #[pyo3(from_py_with = crate::args::seed)] seed: u64,
+    #[pyo3(from_py_with = crate::args::indices)] indices: Vec<u64>,
 ) -> PyResult<Bound<'py, PyList>> {
     let inner = config.inner.clone();
     let scenes = py.detach(|| generate_scenes(&inner, seed, &indices)).py()?;
