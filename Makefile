@@ -90,6 +90,7 @@ stubtest: .stamps/wheel
 
 lint: venv
 	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
 	$(VENV)/bin/ruff check python tests benches
 
 # --- the experiment ---------------------------------------------------------------------

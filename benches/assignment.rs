@@ -42,12 +42,9 @@ fn solve(costs: &[f32], n: usize, mode: Option<Parallelism>) -> usize {
     match mode {
         Some(parallelism) => {
             linear_sum_assignment_batch_with(costs, BATCH, n, n, Objective::Minimize, parallelism)
-                .map(|a| a.cols().len())
-                .unwrap_or(0)
+                .map_or(0, |a| a.cols().len())
         }
-        None => linear_sum_assignment_batch(costs, BATCH, n, n)
-            .map(|a| a.len())
-            .unwrap_or(0),
+        None => linear_sum_assignment_batch(costs, BATCH, n, n).map_or(0, |a| a.len()),
     }
 }
 

@@ -79,7 +79,7 @@ fn main() {
                 b.iter(|| {
                     renderer
                         .render_into(&rig.intrinsics, reqs, &mut frames)
-                        .expect("render")
+                        .expect("render");
                 });
             },
         );

@@ -104,12 +104,11 @@ fn parse_resolution(text: &str) -> Result<[u32; 2]> {
             .parse::<u32>()
             .with_context(|| format!("--resolution: `{text}` is not N or WxH"))
     };
-    match text.split_once(['x', 'X']) {
-        Some((w, h)) => Ok([parse(w)?, parse(h)?]),
-        None => {
-            let n = parse(text)?;
-            Ok([n, n])
-        }
+    if let Some((w, h)) = text.split_once(['x', 'X']) {
+        Ok([parse(w)?, parse(h)?])
+    } else {
+        let n = parse(text)?;
+        Ok([n, n])
     }
 }
 

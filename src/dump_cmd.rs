@@ -134,6 +134,7 @@ fn check_same(manifest: &Manifest, fresh: &Manifest, dir: &Path) -> Result<()> {
     Ok(())
 }
 
+#[allow(clippy::too_many_lines)] // the dump's steps in order: resume check, progress, workers, manifest
 pub fn run(args: &DumpArgs) -> Result<()> {
     let config = args.config.to_config()?;
     let depth = DepthEncoding::from_name(&args.depth).context("--depth")?;

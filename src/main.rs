@@ -1,6 +1,9 @@
 //! The `circumspect` command-line tool: scenes as JSON, rendered contact sheets, adapter
 //! info, and MCAP dataset dumps.
 
+// The doc comments of the clap structs are the `--help` texts: plain words, no backticks.
+#![allow(clippy::doc_markdown)]
+
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};

@@ -4,7 +4,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use circumspect_episode::dataset::{DatasetReader, MANIFEST_FILE};
-use circumspect_episode::{BatchEnv, DatasetSource, EnvConfig, EpisodeError, LiveSource};
+use circumspect_episode::{
+    BatchEnv, DatasetSource, EnvConfig, EpisodeError, FrameSource, LiveSource,
+};
 use circumspect_render::Backend;
 use circumspect_scene::{generate_scene, SceneConfig, Setup};
 
@@ -108,7 +110,6 @@ fn dataset_source_refuses_other_config_seed_and_bad_files() {
     let dir = tmp("refuse");
     dump(&dir, &[]);
     let mut source = DatasetSource::open(&dir).unwrap();
-    use circumspect_episode::FrameSource;
     assert!(matches!(
         source.scenes(&config(), 6, &[0]),
         Err(EpisodeError::DatasetMismatch { what: "seed", .. })

@@ -30,7 +30,10 @@ fn env(num_envs: usize, steps: usize) -> BatchEnv<LiveSource> {
     .unwrap()
 }
 
-fn digest(out: &StepOutput) -> (Vec<u8>, Vec<u32>, Vec<i64>, Vec<f32>, Vec<i64>) {
+/// Frames and labels of one step, as comparable bytes: rgb, depth bits, views, positions, queries.
+type Digest = (Vec<u8>, Vec<u32>, Vec<i64>, Vec<f32>, Vec<i64>);
+
+fn digest(out: &StepOutput) -> Digest {
     (
         out.frames.rgb.clone(),
         out.frames.depth_m.iter().map(|d| d.to_bits()).collect(),
@@ -45,9 +48,7 @@ fn digest(out: &StepOutput) -> (Vec<u8>, Vec<u32>, Vec<i64>, Vec<f32>, Vec<i64>)
     )
 }
 
-fn run_episode(
-    env: &mut BatchEnv<LiveSource>,
-) -> Vec<(Vec<u8>, Vec<u32>, Vec<i64>, Vec<f32>, Vec<i64>)> {
+fn run_episode(env: &mut BatchEnv<LiveSource>) -> Vec<Digest> {
     let mut out = vec![digest(&env.reset(Some(3)).unwrap())];
     for t in 1..env.config().steps {
         let actions: Vec<usize> = (0..env.config().num_envs).map(|e| (e + t) % 7).collect();

@@ -378,7 +378,8 @@ fn views_cut_by_the_image_border_batch_like_lone_views() {
     for (v, request) in requests.iter().enumerate() {
         let single = render(&rig.intrinsics, std::slice::from_ref(request));
         let (a, b) = (batched.view(v).unwrap(), single.view(0).unwrap());
-        let on_border = |i: usize| i % w == 0 || i % w == w - 1 || i / w == 0 || i / w == h - 1;
+        let on_border =
+            |i: usize| i.is_multiple_of(w) || i % w == w - 1 || i / w == 0 || i / w == h - 1;
         let is_object = |m: u8| (1..=MAX_OBJECTS as u8).contains(&m);
         cut_views += usize::from((0..w * h).any(|i| on_border(i) && is_object(a.mask[i])));
         assert_eq!(a.mask, b.mask, "view {v}: mask differs from a lone render");

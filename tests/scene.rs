@@ -97,8 +97,10 @@ fn assert_valid(config: &SceneConfig, scene: &Scene) {
 
 /// Re-simulate a settled scene in a fresh rapier world: nothing should move.
 fn max_drift_m(scene: &Scene) -> f32 {
-    let mut world = PhysicsWorld::default();
-    world.gravity = Vec3::new(0.0, 0.0, -9.81);
+    let mut world = PhysicsWorld {
+        gravity: Vec3::new(0.0, 0.0, -9.81),
+        ..PhysicsWorld::default()
+    };
     world
         .colliders
         .insert(ColliderBuilder::cuboid(5.0, 5.0, 0.5).translation(Vec3::new(0.0, 0.0, -0.5)));

@@ -104,26 +104,23 @@ impl StepLabels {
         self.num_envs += 1;
         self.view.push(view as i64);
         self.count.push(n as i64);
-        for slot in 0..m {
-            match labels.objects.get(slot) {
-                Some(o) => {
-                    self.object_shape.push(o.shape.index() as i64);
-                    self.object_colour.push(o.colour.index() as i64);
-                    self.object_position
-                        .extend_from_slice(&o.position_camera_base);
-                    self.object_uv.extend_from_slice(&o.uv);
-                    self.object_in_frame.push(o.in_frame);
-                    self.object_visible_pixels.push(visible[slot]);
-                }
-                None => {
-                    self.object_shape.push(-1);
-                    self.object_colour.push(-1);
-                    self.object_position.extend_from_slice(&[0.0; 3]);
-                    self.object_uv.extend_from_slice(&[0.0; 2]);
-                    self.object_in_frame.push(false);
-                    self.object_visible_pixels.push(0);
-                }
-            }
+        for (o, &pixels) in labels.objects.iter().zip(&visible) {
+            self.object_shape.push(o.shape.index() as i64);
+            self.object_colour.push(o.colour.index() as i64);
+            self.object_position
+                .extend_from_slice(&o.position_camera_base);
+            self.object_uv.extend_from_slice(&o.uv);
+            self.object_in_frame.push(o.in_frame);
+            self.object_visible_pixels.push(pixels);
+        }
+        // Empty slots up to max_objects.
+        for _ in labels.objects.len()..m {
+            self.object_shape.push(-1);
+            self.object_colour.push(-1);
+            self.object_position.extend_from_slice(&[0.0; 3]);
+            self.object_uv.extend_from_slice(&[0.0; 2]);
+            self.object_in_frame.push(false);
+            self.object_visible_pixels.push(0);
         }
         let (shape, colour) = queries.exists;
         self.exists_query

@@ -80,9 +80,10 @@ fn scene_kind(e: &SceneError) -> Kind {
 
 fn render_kind(e: &RenderError) -> Kind {
     match e {
-        RenderError::UnknownBackend { .. } | RenderError::InvalidSetting { .. } => Kind::Input,
         RenderError::NoAdapter { .. } | RenderError::RequestDevice { .. } => Kind::Adapter,
-        RenderError::EmptyRequest
+        RenderError::UnknownBackend { .. }
+        | RenderError::InvalidSetting { .. }
+        | RenderError::EmptyRequest
         | RenderError::InvalidIntrinsics { .. }
         | RenderError::InvalidPose { .. }
         | RenderError::InvalidScene { .. }

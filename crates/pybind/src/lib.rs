@@ -5,6 +5,11 @@
 //! holds no logic of its own beyond that conversion and the mapping of every Rust error
 //! onto the `circumspect.errors` hierarchy; the Python package re-exports it.
 
+// The doc comments of the pyo3 items are the Python docstrings: no Markdown backticks forced.
+#![allow(clippy::doc_markdown)]
+// pyo3 extracts every argument into an owned value (`Vec`, `PathBuf`); a borrow cannot be asked for.
+#![allow(clippy::needless_pass_by_value)]
+
 use circumspect_scene::{Colour, Shape};
 use pyo3::prelude::*;
 

@@ -83,12 +83,12 @@ fn parse_moves(actions: &Bound<'_, PyAny>) -> PyResult<Vec<Move>> {
         .collect()
 }
 
-fn labels_dict<'py>(
-    py: Python<'py>,
+fn labels_dict(
+    py: Python<'_>,
     labels: StepLabels,
     frame: usize,
     done: bool,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<Bound<'_, PyDict>> {
     let b = labels.num_envs;
     let m = labels.max_objects;
     let d = PyDict::new(py);
@@ -140,7 +140,7 @@ fn labels_dict<'py>(
     Ok(d)
 }
 
-fn output<'py>(py: Python<'py>, out: StepOutput) -> PyResult<Bound<'py, PyTuple>> {
+fn output(py: Python<'_>, out: StepOutput) -> PyResult<Bound<'_, PyTuple>> {
     let obs = frames_dict(py, out.frames)?;
     let labels = labels_dict(py, out.labels, out.frame, out.done)?;
     PyTuple::new(py, [obs.into_any(), labels.into_any()])

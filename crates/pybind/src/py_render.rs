@@ -22,7 +22,7 @@ pub fn backend_of(name: Option<&str>) -> PyResult<Backend> {
 }
 
 /// `{"rgb": uint8 [N,H,W,3], "depth": float32 [N,H,W], "mask": uint8 [N,H,W]}` without copies.
-pub fn frames_dict<'py>(py: Python<'py>, frames: Frames) -> PyResult<Bound<'py, PyDict>> {
+pub fn frames_dict(py: Python<'_>, frames: Frames) -> PyResult<Bound<'_, PyDict>> {
     let (n, h, w) = (frames.count, frames.height as usize, frames.width as usize);
     let dict = PyDict::new(py);
     dict.set_item("rgb", to_numpy(py, frames.rgb, &[n, h, w, 3])?)?;

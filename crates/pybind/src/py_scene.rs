@@ -30,9 +30,8 @@ fn config_from_fields(
     base: &SceneConfig,
     fields: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<SceneConfig> {
-    let mut map = match serde_json::to_value(base) {
-        Ok(serde_json::Value::Object(map)) => map,
-        _ => return Err(error(Kind::Config, "cannot serialise the base config")),
+    let Ok(serde_json::Value::Object(mut map)) = serde_json::to_value(base) else {
+        return Err(error(Kind::Config, "cannot serialise the base config"));
     };
     if let Some(fields) = fields {
         for (key, value) in fields.iter() {

@@ -211,6 +211,7 @@ impl SceneConfig {
     ///
     /// # Errors
     /// `SceneError::InvalidConfig`.
+    #[allow(clippy::too_many_lines)] // one check per field, in field order
     pub fn validate(&self) -> Result<(), SceneError> {
         if self.shapes.is_empty() {
             return Err(invalid("shapes", "needs at least one shape"));
@@ -387,6 +388,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::too_many_lines)] // one case per field
     fn each_bad_field_is_named() {
         let base = SceneConfig::default();
         let cases: Vec<(SceneConfig, &str)> = vec![

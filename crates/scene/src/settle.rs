@@ -21,7 +21,7 @@ pub(crate) const MAX_STEPS: usize = 600;
 pub const MAX_PENETRATION_M: f32 = 0.005;
 /// Contacts closer than this count as touching, metres.
 pub const CONTACT_GAP_M: f32 = 0.004;
-/// A contact normal with |n_z| above this is a "rests on" contact.
+/// A contact normal whose z component exceeds this in magnitude is a "rests on" contact.
 pub const VERTICAL_NORMAL_Z: f32 = 0.7;
 
 const FRICTION: f32 = 0.8;
@@ -94,11 +94,13 @@ pub fn ground_shape() -> (SharedShape, Pose) {
 
 /// Simulate until every body sleeps (or the step cap).
 pub(crate) fn settle(spawns: &[Spawn], occluder: Option<(Vec3, [f32; 3])>) -> Settled {
-    let mut world = PhysicsWorld::default();
-    world.gravity = Vec3::new(0.0, 0.0, -9.81);
-    world.integration_parameters = IntegrationParameters {
-        dt: DT_S,
-        ..IntegrationParameters::default()
+    let mut world = PhysicsWorld {
+        gravity: Vec3::new(0.0, 0.0, -9.81),
+        integration_parameters: IntegrationParameters {
+            dt: DT_S,
+            ..IntegrationParameters::default()
+        },
+        ..PhysicsWorld::default()
     };
     let (ground, ground_pose) = ground_shape();
     world.colliders.insert(

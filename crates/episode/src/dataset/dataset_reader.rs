@@ -61,6 +61,9 @@ pub struct DatasetReader {
     decompressed: u64,
 }
 
+/// A shard's path and the `(topic, data)` pairs read from it.
+type ShardMessages = (PathBuf, Vec<(String, Vec<u8>)>);
+
 impl DatasetReader {
     /// Open `dir` (reads `manifest.json`; shards are opened when first needed).
     ///
@@ -342,7 +345,7 @@ impl DatasetReader {
         index: u64,
         topics: &[&str],
         t: u64,
-    ) -> Result<(PathBuf, Vec<(String, Vec<u8>)>), EpisodeError> {
+    ) -> Result<ShardMessages, EpisodeError> {
         let slot = self.shard(index)?;
         let path = self.open[slot].path.clone();
         let summary = Arc::clone(&self.open[slot].summary);

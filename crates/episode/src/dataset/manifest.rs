@@ -148,8 +148,11 @@ pub fn sha256_file(path: &Path) -> Result<String, EpisodeError> {
     Ok(hasher
         .finalize()
         .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect())
+        .fold(String::with_capacity(64), |mut hex, b| {
+            use std::fmt::Write as _;
+            let _ = write!(hex, "{b:02x}");
+            hex
+        }))
 }
 
 /// A `Dataset` error about `path`.

@@ -3,7 +3,7 @@
 //!
 //! A dump directory holds `shard-XXXXX.mcap` files of a fixed number of scenes and a
 //! `manifest.json`. Each shard carries Foxglove protobuf messages (`/camera/color`,
-//! `/camera/depth`, `/camera/mask` RawImages, `/camera/calibration`, `/tf`, `/scene`), the
+//! `/camera/depth`, `/camera/mask` `RawImage`s, `/camera/calibration`, `/tf`, `/scene`), the
 //! ground truth as JSON on `/ground_truth`, and a `circumspect` metadata record. Log times
 //! encode (scene, view) as `(scene_index * 1000 + view) * 1_000_000` ns. This module does not
 //! generate or render; the `circumspect dump` command feeds it.

@@ -97,7 +97,7 @@ impl DepthEncoding {
         }
     }
 
-    /// The RawImage encoding string.
+    /// The `RawImage` encoding string.
     #[must_use]
     pub fn image_encoding(self) -> &'static str {
         match self {
@@ -281,6 +281,7 @@ impl ShardWriter {
     ///
     /// # Errors
     /// `Shape` when `frames` does not match the rig; `Dataset` on I/O failure.
+    #[allow(clippy::too_many_lines)] // one block per message kind, in the order a reader sees them
     pub fn write_scene(
         &mut self,
         rig: &CameraRig,
