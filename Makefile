@@ -91,7 +91,7 @@ stubtest: .stamps/wheel
 lint: venv
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
-	$(VENV)/bin/ruff check python tests benches
+	$(VENV)/bin/ruff check python tests benches scripts
 
 # --- the experiment ---------------------------------------------------------------------
 demo: sysdeps venv

@@ -48,8 +48,8 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parent.parent
 
-# Metrics that measure time, not learning: they differ between any two runs.
-TIMING_METRICS = {"charts/episodes_per_s", "charts/env_time_share"}
+sys.path.insert(0, str(REPO / "python" / "train"))
+from circumspect_train.train import TIMING_METRICS  # noqa: E402  (the training package's own list)
 
 
 def log(msg: str) -> None:
@@ -131,9 +131,7 @@ def sha256(path: Path) -> str:
 
 
 def train_command(args: argparse.Namespace) -> list[str]:
-    exe = shutil.which("circumspect-train", path=str(Path(sys.executable).parent)) or shutil.which(
-        "circumspect-train"
-    )
+    exe = shutil.which("circumspect-train", path=str(Path(sys.executable).parent)) or shutil.which("circumspect-train")
     if exe:
         return [exe]
     # Not installed as a console script: run the module from the source tree.
@@ -191,7 +189,7 @@ def tensor_diff(a: Any, b: Any, where: str, diffs: list[tuple[str, float]]) -> N
     elif isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         if len(a) != len(b):
             diffs.append((f"{where} (len)", math.inf))
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=False)):  # a length mismatch is recorded above
             tensor_diff(x, y, f"{where}[{i}]", diffs)
     elif isinstance(a, float) and isinstance(b, float):
         if a != b:
@@ -248,12 +246,16 @@ def experiment_train(args: argparse.Namespace, rng: random.Random, work: Path) -
     base = train_command(args)
     u = args.updates
     log(f"train: reference run A ({u} updates), command: {' '.join(base)} ...")
-    t_ref, t_ckpt = run_to_end(base + train_flags(runs, "ref_a", u), logfile, args.timeout, runs / "ref_a/checkpoint.pt")
+    t_ref, t_ckpt = run_to_end(
+        base + train_flags(runs, "ref_a", u), logfile, args.timeout, runs / "ref_a/checkpoint.pt"
+    )
     log(f"train: reference A took {t_ref:.1f}s (first checkpoint after {t_ckpt:.1f}s); reference B ...")
     t_b, _ = run_to_end(base + train_flags(runs, "ref_b", u), logfile, args.timeout)
     ab = compare_runs(runs / "ref_a", runs / "ref_b", u)
-    deterministic = ab["param_tensors_differing"] == 0 and ab["optimizer_leaves_differing"] == 0 and (
-        ab["metric_values_differing"] == 0
+    deterministic = (
+        ab["param_tensors_differing"] == 0
+        and ab["optimizer_leaves_differing"] == 0
+        and (ab["metric_values_differing"] == 0)
     )
     log(f"train: reference B took {t_b:.1f}s; A vs B bit-identical: {deterministic} ({ab})")
 
@@ -380,7 +382,7 @@ def experiment_dump(args: argparse.Namespace, rng: random.Random, work: Path) ->
         # --kills kills have landed, then one last run that must complete it.
         out = work / f"dump_killed_{r}"
         trials: list[dict[str, Any]] = []
-        for trial in range(args.kills):
+        for _ in range(args.kills):
             delay = rng.uniform(0.0, 1.0) * t_ref
             killed, rc = run_and_kill(dump_command(binary, out), logfile, delay)
             mpath = out / "manifest.json"

@@ -36,6 +36,10 @@ from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import frame_tensor, make_env, scene_seed
 from circumspect_train.model import ModelConfig, SceneModel, model_config
 
+# Logged metrics that measure time, not learning: they differ between any two runs, so
+# determinism checks (scripts/kill_resume.py) leave them out.
+TIMING_METRICS = frozenset({"charts/episodes_per_s", "charts/env_time_share", "charts/env_busy_share"})
+
 
 @dataclass
 class Args:
