@@ -31,7 +31,7 @@ from circumspect_train.model import (  # noqa: E402
     SceneModel,
     model_config,
 )
-from circumspect_train.train import Args, train  # noqa: E402
+from circumspect_train.train import TIMING_METRICS, Args, train  # noqa: E402
 
 TINY_MODEL = [
     "--cnn-channels", "4", "4", "8", "8", "8",
@@ -430,6 +430,15 @@ def test_env_groups_overlap_gives_the_same_run_every_time(tmp_path: Path) -> Non
     a, b = (checkpoint.load(r / "checkpoint.pt")["model"] for r in runs)
     for key, value in a.items():
         torch.testing.assert_close(b[key], value, rtol=0, atol=0, msg=key)
+    # Every logged metric but the declared timing ones is the same in both runs: the kill
+    # test (scripts/kill_resume.py) relies on that list to compare runs bit for bit.
+    rows = [[json.loads(line) for line in (r / "metrics.jsonl").read_text().splitlines()] for r in runs]
+    assert len(rows[0]) == len(rows[1]) == 3
+    for row_a, row_b in zip(*rows, strict=True):
+        assert TIMING_METRICS <= row_a.keys()
+        assert {k: v for k, v in row_a.items() if k not in TIMING_METRICS} == {
+            k: v for k, v in row_b.items() if k not in TIMING_METRICS
+        }
     one = checkpoint.load(train(tiny_args(tmp_path, run_name="one", num_envs=4, updates=3)) / "checkpoint.pt")
     assert any(not torch.equal(one["model"][k], v) for k, v in a.items())  # other scenes, other BN batches
     for groups, envs in ((3, 4), (2, 2), (0, 4)):
