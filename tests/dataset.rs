@@ -187,3 +187,87 @@ fn dump_is_deterministic_and_refuses_another_seed() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+#[test]
+fn the_fuzz_fixture_is_a_dump_this_build_reads_back() {
+    // fuzz/fuzz_targets/mcap_reader.rs requires its fixture to read back completely; a format
+    // change that leaves the fixture behind makes every fuzz run fail on its first input.
+    // Fix: `cargo build --release --bin circumspect && python3 scripts/fuzz_mcap_fixture.py`.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/fixtures/mcap_reader");
+    let stale = "stale fuzz fixture: run scripts/fuzz_mcap_fixture.py";
+    let mut reader = DatasetReader::open(&dir).expect(stale);
+    assert_eq!(reader.len(), 2);
+    let config = reader.config().clone();
+    for index in 0..2 {
+        let scene = reader.scene(index).expect(stale);
+        assert_eq!(
+            scene,
+            generate_scene(&config, reader.seed(), index).unwrap(),
+            "{stale}"
+        );
+        let frames = reader.frames(index, &[0, 1]).expect(stale);
+        assert_eq!(frames.count, 2);
+        assert_eq!(frames.mask.len(), 2 * 8 * 8);
+    }
+}
+
+#[test]
+fn a_chunk_header_that_disagrees_with_the_summary_is_an_error_not_an_allocation() {
+    // Found by the mcap_reader fuzz target: the decompressor sizes its buffer from the chunk
+    // record's own header, which the summary bounds check does not cover; a corrupt size
+    // there was a capacity-overflow panic (or an abort on a huge allocation).
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/fixtures/mcap_reader");
+    let dir = tmp("chunk-header");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(fixture.join(MANIFEST_FILE), dir.join(MANIFEST_FILE)).unwrap();
+    let mut shard = std::fs::read(fixture.join("shard-00000.mcap")).unwrap();
+    // Records after the 8-byte magic: opcode (1), length (u64 LE), body. Chunk = 0x06; its
+    // body starts with message start and end time (u64 each), then uncompressed_size.
+    let mut at = 8;
+    while shard[at] != 0x06 {
+        let len = u64::from_le_bytes(shard[at + 1..at + 9].try_into().unwrap());
+        at += 9 + usize::try_from(len).unwrap();
+    }
+    let size_field = at + 9 + 16;
+    shard[size_field..size_field + 8].copy_from_slice(&(u64::MAX / 2).to_le_bytes());
+    std::fs::write(dir.join("shard-00000.mcap"), &shard).unwrap();
+
+    let mut reader = DatasetReader::open(&dir).unwrap();
+    let err = reader.frames(0, &[0]).unwrap_err();
+    assert!(
+        matches!(&err, EpisodeError::Dataset { reason, .. } if reason.contains("disagrees")),
+        "{err:?}"
+    );
+    // Nothing of the bad chunk was cached: asking again gives the error again.
+    assert!(reader.frames(0, &[0]).is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_record_inside_a_chunk_that_overruns_it_is_an_error_not_an_allocation() {
+    // The mcap_reader fuzz input `regression_chunk_record_length`, replayed the way the fuzz
+    // target does (byte 0 even: the rest is the shard; the manifest is the fixture's with the
+    // shard size patched). A record inside a chunk claimed more bytes than the chunk holds,
+    // and `mcap`'s chunk reader grew its buffer to that: a capacity-overflow panic.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz");
+    let input =
+        std::fs::read(root.join("seeds/mcap_reader/regression_chunk_record_length")).unwrap();
+    let (&mode, shard) = input.split_first().unwrap();
+    assert_eq!(mode % 2, 0);
+    let manifest =
+        std::fs::read_to_string(root.join("fixtures/mcap_reader").join(MANIFEST_FILE)).unwrap();
+    let mut manifest: serde_json::Value = serde_json::from_str(&manifest).unwrap();
+    manifest["shards"][0]["size_bytes"] = serde_json::json!(shard.len());
+    let dir = tmp("record-length");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("shard-00000.mcap"), shard).unwrap();
+    std::fs::write(dir.join(MANIFEST_FILE), manifest.to_string()).unwrap();
+
+    let mut reader = DatasetReader::open(&dir).unwrap();
+    let err = reader.ground_truth_json(0).unwrap_err();
+    assert!(
+        matches!(&err, EpisodeError::Dataset { reason, .. } if reason.contains("chunk at")),
+        "{err:?}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -9,8 +9,10 @@
 //!
 //! The fixtures (`fuzz/fixtures/mcap_reader/`) are a 2-scene, 2-view, 8x8 dump written by
 //! `circumspect dump`; the seeds (`fuzz/seeds/mcap_reader/`) are that shard and manifest,
-//! whole, truncated and edited, plus the inputs that once crashed it (`regression_*`). The
-//! intact fixture must read back completely, so a check that rejects valid shards fails too.
+//! whole, truncated and edited, plus the inputs that once crashed it (`regression_*`).
+//! `scripts/fuzz_mcap_fixture.py` rewrites the fixture and the derived seeds after a format
+//! change. The intact fixture must read back completely, so a check that rejects valid
+//! shards fails too.
 #![no_main]
 
 use std::path::PathBuf;

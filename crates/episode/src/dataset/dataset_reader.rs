@@ -5,6 +5,11 @@
 //! scene after another, so decompressed chunks are kept (least recently used first out,
 //! up to `CHUNK_CACHE_BYTES`): each chunk is decompressed once per stay in the cache instead
 //! of once per view.
+//!
+//! Chunks are decompressed here, not by `mcap`'s chunk reader: that one grows its buffer to
+//! whatever length a record inside the chunk claims, so a corrupt record could ask for any
+//! allocation. Here a chunk decompresses into at most the size its (checked) index gives,
+//! and every record's length is checked against what is left of the chunk.
 
 use std::collections::VecDeque;
 use std::fs::File;
@@ -411,14 +416,26 @@ impl DatasetReader {
         else {
             return Err(bad("not a chunk record".into()));
         };
-        let mut messages = Vec::new();
-        let mut bytes = 0;
-        for record in mcap::read::ChunkReader::new(header, &data).map_err(|e| bad(e.to_string()))? {
-            if let Record::Message { header, data } = record.map_err(|e| bad(e.to_string()))? {
-                bytes += data.len();
-                messages.push((header.log_time, header.channel_id, data.into_owned()));
-            }
+        // The decompressor sizes its buffer from the record's own header, which
+        // `check_summary_bounds` has not seen: it must agree with the (checked) chunk index,
+        // or a corrupt header asks for an allocation of any size.
+        if header.uncompressed_size != chunk.uncompressed_size
+            || header.compressed_size != chunk.compressed_size
+            || header.compression != chunk.compression
+        {
+            return Err(bad(format!(
+                "chunk header ({} bytes, {} compressed, {:?}) disagrees with the summary's index \
+                 ({} bytes, {} compressed, {:?})",
+                header.uncompressed_size,
+                header.compressed_size,
+                header.compression,
+                chunk.uncompressed_size,
+                chunk.compressed_size,
+                chunk.compression
+            )));
         }
+        let messages = chunk_messages(&header, &data).map_err(bad)?;
+        let bytes = messages.iter().map(|(_, _, data)| data.len()).sum();
         while !self.chunks.is_empty() && self.chunk_bytes + bytes > CHUNK_CACHE_BYTES {
             if let Some(old) = self.chunks.pop_front() {
                 self.chunk_bytes -= old.bytes;
@@ -458,6 +475,63 @@ fn read_summary(path: &Path, file: &mut File, size: u64) -> Result<mcap::Summary
     reader
         .finish()
         .ok_or_else(|| not_ours("it has no summary section (truncated?)".into()))
+}
+
+/// The messages `(log_time, channel_id, data)` of one chunk record, in file order.
+///
+/// The chunk decompresses into at most `header.uncompressed_size` bytes (which the caller
+/// has checked against the summary's bounded index), must fill exactly that, must match its
+/// CRC when the writer stored one, and every record in it must fit in what is left.
+fn chunk_messages(
+    header: &mcap::records::ChunkHeader,
+    data: &[u8],
+) -> Result<Vec<(u64, u16, Vec<u8>)>, String> {
+    let expected = usize::try_from(header.uncompressed_size).map_err(|e| e.to_string())?;
+    let raw: std::borrow::Cow<'_, [u8]> = match header.compression.as_str() {
+        "zstd" => zstd::bulk::decompress(data, expected)
+            .map_err(|e| format!("zstd: {e}"))?
+            .into(),
+        "" => data.into(),
+        other => return Err(format!("compression {other:?} is not one a dump writes")),
+    };
+    if raw.len() != expected {
+        return Err(format!(
+            "decompressed to {} bytes, the header says {expected}",
+            raw.len()
+        ));
+    }
+    if header.uncompressed_crc != 0 && crc32fast::hash(&raw) != header.uncompressed_crc {
+        return Err("CRC of the decompressed records does not match".into());
+    }
+    let mut messages = Vec::new();
+    let mut rest: &[u8] = &raw;
+    while !rest.is_empty() {
+        // Record: opcode (1 byte), length (u64 LE), body.
+        let (&opcode, after) = rest.split_first().ok_or("empty record")?;
+        let (len, after) = after
+            .split_first_chunk::<8>()
+            .ok_or_else(|| format!("record header cut short ({} bytes left)", rest.len()))?;
+        let len = usize::try_from(u64::from_le_bytes(*len))
+            .ok()
+            .filter(|&len| len <= after.len())
+            .ok_or_else(|| {
+                format!(
+                    "a record claims {} bytes, {} are left in the chunk",
+                    u64::from_le_bytes(*len),
+                    after.len()
+                )
+            })?;
+        let (body, next) = after.split_at(len);
+        rest = next;
+        if opcode == op::MESSAGE {
+            if let Record::Message { header, data } =
+                mcap::read::parse_record(opcode, body).map_err(|e| e.to_string())?
+            {
+                messages.push((header.log_time, header.channel_id, data.into_owned()));
+            }
+        }
+    }
+    Ok(messages)
 }
 
 /// The chunk and metadata indexes of a shard's summary must lie inside the file, and no
