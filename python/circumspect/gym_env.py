@@ -22,6 +22,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ._core import BatchEnv, SceneConfig
+from .errors import InvalidInputError
 
 ENV_ID = "circumspect/ActiveVision-v0"
 #: Pixels an object needs in view to count as seen for the stand-in reward.
@@ -115,11 +116,17 @@ class ActiveVisionVectorEnv(VectorEnv):
 class ActiveVisionEnv(gymnasium.Env):
     """One episode at a time (a :class:`BatchEnv` of one); truncates after ``steps`` frames."""
 
-    metadata = {"render_modes": ["rgb_array"]}
+    # One frame per camera move; the rate is only read by video recorders.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(
         self, config: SceneConfig | None = None, render_mode: str | None = None, **kwargs: Any
     ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise InvalidInputError(
+                f"invalid argument `render_mode`: {render_mode!r} is not one of "
+                f"{self.metadata['render_modes']} (or None)"
+            )
         self._env = _make_batch_env(1, config, kwargs)
         self.observation_space, self.action_space = _single_spaces(self._env.config, self._env.n_actions)
         self.render_mode = render_mode
@@ -157,6 +164,12 @@ class ActiveVisionEnv(gymnasium.Env):
         return obs, reward, False, bool(info["done"]), info
 
     def render(self) -> np.ndarray | None:
+        """The current view's RGB (``uint8 [H, W, 3]``) with ``render_mode="rgb_array"``, else None."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "render() without a render mode returns None: make the env with render_mode='rgb_array'"
+            )
+            return None
         return self._last_rgb
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium
 import numpy as np
 import pytest
@@ -9,11 +11,14 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
 import circumspect as cs
+from circumspect.gym_env import ActiveVisionEnv
 
 
 def test_single_env_passes_gymnasium_check_env() -> None:
     env = gymnasium.make(cs.ENV_ID, config=cs.SceneConfig(resolution=32), steps=6, disable_env_checker=True)
-    check_env(env.unwrapped, skip_render_check=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the checker's warnings are failures here
+        check_env(env.unwrapped, skip_render_check=True)
     obs, info = env.reset(seed=3)
     assert env.observation_space.contains(obs)
     assert "count" in info and "exists_answer" in info
@@ -25,6 +30,29 @@ def test_single_env_passes_gymnasium_check_env() -> None:
         assert not terminated and reward >= 0
         frames += 1
     assert frames == 6
+
+
+def test_rgb_array_rendering_passes_the_render_check_and_shows_the_current_view() -> None:
+    env = gymnasium.make(
+        cs.ENV_ID, config=cs.SceneConfig(resolution=32), steps=4, render_mode="rgb_array", disable_env_checker=True
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)  # render check included
+    obs, _ = env.reset(seed=5)
+    frame = env.render()
+    assert frame is not None and frame.dtype == np.uint8 and frame.shape == (32, 32, 3)
+    assert np.array_equal(frame, obs["rgb"])
+    obs, *_ = env.step(1)
+    assert np.array_equal(env.render(), obs["rgb"])
+    # Without a render mode, Gymnasium's convention: None (and a warning).
+    plain = gymnasium.make(cs.ENV_ID, config=cs.SceneConfig(resolution=32), steps=4, disable_env_checker=True)
+    plain.reset(seed=5)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert plain.render() is None
+    # ("human" is Gymnasium's to handle: make() wraps an rgb_array env in HumanRendering.)
+    with pytest.raises(cs.InvalidInputError, match="render_mode"):
+        ActiveVisionEnv(config=cs.SceneConfig(resolution=32), render_mode="ansi")
 
 
 def test_make_vec_gives_a_vector_env_over_batch_env() -> None:
