@@ -24,7 +24,7 @@ use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryRead
 use prost::Message as _;
 
 use super::foxglove::RawImage;
-use super::manifest::{dataset_error, Manifest};
+use super::manifest::{dataset_error, error_chain, Manifest};
 use super::shard_writer::{
     log_time_ns, DepthEncoding, CHUNK_SIZE_BYTES, METADATA_NAME, TOPIC_COLOR, TOPIC_DEPTH,
     TOPIC_GROUND_TRUTH, TOPIC_MASK,
@@ -82,7 +82,7 @@ impl DatasetReader {
         let config = SceneConfig::from_json_value(manifest.config.clone())
             .map_err(|e| dataset_error(&manifest_path, format!("invalid config: {e}")))?;
         let depth = DepthEncoding::from_name(&manifest.depth)
-            .map_err(|e| dataset_error(&manifest_path, e.to_string()))?;
+            .map_err(|e| dataset_error(&manifest_path, error_chain(&e)))?;
         Ok(Self {
             dir,
             manifest,
@@ -317,7 +317,7 @@ impl DatasetReader {
             .map_err(|e| dataset_error(&path, format!("cannot open shard: {e}")))?;
         let size = file
             .metadata()
-            .map_err(|e| dataset_error(&path, e.to_string()))?
+            .map_err(|e| dataset_error(&path, error_chain(&e)))?
             .len();
         if size != entry.size_bytes {
             return Err(dataset_error(

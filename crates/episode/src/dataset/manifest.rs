@@ -81,15 +81,15 @@ impl Manifest {
         use std::io::Write;
         let path = dir.join(MANIFEST_FILE);
         let tmp = dir.join(format!("{MANIFEST_FILE}.tmp"));
-        let text =
-            serde_json::to_string_pretty(self).map_err(|e| dataset_error(&path, e.to_string()))?;
-        let io = |e: std::io::Error| dataset_error(&tmp, e.to_string());
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| dataset_error(&path, error_chain(&e)))?;
+        let io = |e: std::io::Error| dataset_error(&tmp, error_chain(&e));
         let mut file = std::fs::File::create(&tmp).map_err(io)?;
         file.write_all(text.as_bytes()).map_err(io)?;
         file.write_all(b"\n").map_err(io)?;
         file.sync_all().map_err(io)?;
         drop(file);
-        std::fs::rename(&tmp, &path).map_err(|e| dataset_error(&path, e.to_string()))?;
+        std::fs::rename(&tmp, &path).map_err(|e| dataset_error(&path, error_chain(&e)))?;
         sync_dir(dir);
         Ok(())
     }
@@ -134,7 +134,7 @@ pub fn sync_dir(dir: &Path) {
 pub fn sha256_file(path: &Path) -> Result<String, EpisodeError> {
     use sha2::Digest;
     use std::io::Read;
-    let io = |e: std::io::Error| dataset_error(path, e.to_string());
+    let io = |e: std::io::Error| dataset_error(path, error_chain(&e));
     let mut file = std::fs::File::open(path).map_err(io)?;
     let mut hasher = sha2::Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
@@ -155,10 +155,42 @@ pub fn sha256_file(path: &Path) -> Result<String, EpisodeError> {
         }))
 }
 
+/// `e` and the errors beneath it, `outer: inner: ...`: the `mcap` crate's I/O errors say only
+/// "I/O error from writing", and the cause (a full disk, say) is in the source.
+pub(crate) fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(inner) = source {
+        let inner_text = inner.to_string();
+        if !text.contains(&inner_text) {
+            text = format!("{text}: {inner_text}");
+        }
+        source = inner.source();
+    }
+    text
+}
+
 /// A `Dataset` error about `path`.
 pub(crate) fn dataset_error(path: &Path, reason: impl Into<String>) -> EpisodeError {
     EpisodeError::Dataset {
         path: PathBuf::from(path),
         reason: reason.into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_chain;
+
+    #[test]
+    fn error_chain_names_the_cause_under_an_mcap_io_error() {
+        // What a full disk looks like from the MCAP writer: the cause is only in the source.
+        let full = mcap::McapError::Io(std::io::Error::from_raw_os_error(28));
+        let text = error_chain(&full);
+        assert!(text.starts_with(&full.to_string()), "{text}");
+        assert!(text.contains("os error 28"), "{text}");
+        // An error that already says its cause is not repeated.
+        let plain = std::io::Error::from_raw_os_error(28);
+        assert_eq!(error_chain(&plain), plain.to_string());
     }
 }

@@ -19,7 +19,7 @@ use super::foxglove::{
     FrameTransforms, Pose, Quaternion, RawImage, SceneEntity, SceneUpdate, SpherePrimitive,
     Timestamp, Vector3,
 };
-use super::manifest::dataset_error;
+use super::manifest::{dataset_error, error_chain};
 use crate::error::EpisodeError;
 
 /// Uncompressed chunk size of every shard, bytes.
@@ -142,8 +142,8 @@ impl ShardWriter {
         seed: u64,
         depth: DepthEncoding,
     ) -> Result<Self, EpisodeError> {
-        let err = |e: mcap::McapError| dataset_error(path, e.to_string());
-        let file = File::create(path).map_err(|e| dataset_error(path, e.to_string()))?;
+        let err = |e: mcap::McapError| dataset_error(path, error_chain(&e));
+        let file = File::create(path).map_err(|e| dataset_error(path, error_chain(&e)))?;
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(1)
@@ -213,7 +213,7 @@ impl ShardWriter {
                 .map_err(err)?,
         };
         let config_json =
-            serde_json::to_string(config).map_err(|e| dataset_error(path, e.to_string()))?;
+            serde_json::to_string(config).map_err(|e| dataset_error(path, error_chain(&e)))?;
         let metadata = BTreeMap::from([
             ("config".to_string(), config_json),
             ("seed".to_string(), seed.to_string()),
@@ -253,7 +253,7 @@ impl ShardWriter {
         self.scratch.clear();
         message
             .encode(&mut self.scratch)
-            .map_err(|e| dataset_error(&self.path, e.to_string()))?;
+            .map_err(|e| dataset_error(&self.path, error_chain(&e)))?;
         let data = std::mem::take(&mut self.scratch);
         let result = self.put_bytes(channel, log_time, &data);
         self.scratch = data;
@@ -272,7 +272,7 @@ impl ShardWriter {
                 },
                 data,
             )
-            .map_err(|e| dataset_error(&self.path, e.to_string()))
+            .map_err(|e| dataset_error(&self.path, error_chain(&e)))
     }
 
     /// Write one scene: `/ground_truth` and `/scene` at view 0's time, then for every view
@@ -422,14 +422,14 @@ impl ShardWriter {
         let path = self.path.clone();
         self.writer
             .finish()
-            .map_err(|e| dataset_error(&path, e.to_string()))?;
+            .map_err(|e| dataset_error(&path, error_chain(&e)))?;
         let file = self
             .writer
             .into_inner()
             .into_inner()
-            .map_err(|e| dataset_error(&path, e.to_string()))?;
+            .map_err(|e| dataset_error(&path, error_chain(&e)))?;
         file.sync_all()
-            .map_err(|e| dataset_error(&path, e.to_string()))
+            .map_err(|e| dataset_error(&path, error_chain(&e)))
     }
 }
 
