@@ -42,6 +42,11 @@ def _single_spaces(config: SceneConfig, n_actions: int) -> tuple[spaces.Dict, sp
     return observation, spaces.Discrete(n_actions)
 
 
+def _check_render_mode(render_mode: str | None, supported: list[str]) -> None:
+    if render_mode is not None and render_mode not in supported:
+        raise InvalidInputError(f"invalid argument `render_mode`: {render_mode!r} is not one of {supported} (or None)")
+
+
 def _make_batch_env(num_envs: int, config: SceneConfig | None, kwargs: dict[str, Any]) -> BatchEnv:
     return BatchEnv(num_envs, config=config if config is not None else SceneConfig(), **kwargs)
 
@@ -53,9 +58,18 @@ class ActiveVisionVectorEnv(VectorEnv):
     (its actions are ignored, rewards are 0).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, num_envs: int = 1, config: SceneConfig | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: SceneConfig | None = None,
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        _check_render_mode(render_mode, self.metadata["render_modes"])
+        self.render_mode = render_mode
+        self._last_rgb: np.ndarray | None = None
         self._env = _make_batch_env(num_envs, config, kwargs)
         self.num_envs = num_envs
         self.single_observation_space, self.single_action_space = _single_spaces(
@@ -72,7 +86,14 @@ class ActiveVisionVectorEnv(VectorEnv):
         return self._env
 
     def _obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        self._last_rgb = obs["rgb"]
         return {"rgb": obs["rgb"], "depth": obs["depth"]}
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Each env's current view (``uint8 [H, W, 3]``) with ``render_mode="rgb_array"``, else None."""
+        if self.render_mode is None or self._last_rgb is None:
+            return None
+        return tuple(self._last_rgb)
 
     def _newly_seen(self, labels: dict[str, Any]) -> np.ndarray:
         visible = labels["object_visible_pixels"] >= MIN_VISIBLE_PIXELS
@@ -122,11 +143,7 @@ class ActiveVisionEnv(gymnasium.Env):
     def __init__(
         self, config: SceneConfig | None = None, render_mode: str | None = None, **kwargs: Any
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise InvalidInputError(
-                f"invalid argument `render_mode`: {render_mode!r} is not one of "
-                f"{self.metadata['render_modes']} (or None)"
-            )
+        _check_render_mode(render_mode, self.metadata["render_modes"])
         self._env = _make_batch_env(1, config, kwargs)
         self.observation_space, self.action_space = _single_spaces(self._env.config, self._env.n_actions)
         self.render_mode = render_mode

@@ -72,6 +72,25 @@ def test_make_vec_gives_a_vector_env_over_batch_env() -> None:
     envs.close()
 
 
+def test_vector_env_renders_each_envs_current_view() -> None:
+    envs = gymnasium.make_vec(
+        cs.ENV_ID, num_envs=3, config=cs.SceneConfig(resolution=32), steps=4, render_mode="rgb_array"
+    )
+    assert envs.render_mode == "rgb_array"
+    obs, _ = envs.reset(seed=2)
+    frames = envs.render()
+    assert isinstance(frames, tuple) and len(frames) == 3
+    for k, frame in enumerate(frames):
+        assert frame.dtype == np.uint8 and frame.shape == (32, 32, 3)
+        assert np.array_equal(frame, obs["rgb"][k])
+    obs, *_ = envs.step(np.array([1, 2, 5]))
+    assert all(np.array_equal(f, obs["rgb"][k]) for k, f in enumerate(envs.render()))
+    envs.close()
+    plain = gymnasium.make_vec(cs.ENV_ID, num_envs=2, config=cs.SceneConfig(resolution=32), steps=4)
+    plain.reset(seed=2)
+    assert plain.render() is None
+
+
 def test_same_seed_same_observations() -> None:
     def first_frames(seed: int) -> bytes:
         envs = gymnasium.make_vec(cs.ENV_ID, num_envs=2, config=cs.SceneConfig(resolution=32), steps=3)
