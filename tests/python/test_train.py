@@ -446,6 +446,27 @@ def test_env_groups_overlap_gives_the_same_run_every_time(tmp_path: Path) -> Non
             train(tiny_args(tmp_path, run_name="bad", num_envs=envs, env_groups=groups))
 
 
+def test_a_failed_checkpoint_write_says_so_and_keeps_the_previous_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # On a full disk torch.save raises RuntimeError ("unexpected pos ...", seen on a tmpfs);
+    # the run must end with an OSError that says what happened, not leave a partial file.
+    torch.set_num_threads(1)
+    run_dir = train(tiny_args(tmp_path, run_name="full", updates=1, checkpoint_every=1))
+    path = run_dir / "checkpoint.pt"
+    before = path.read_bytes()
+
+    def short_write(payload: object, f: Path) -> None:
+        Path(f).write_bytes(b"partial")
+        raise RuntimeError("[enforce fail at inline_container.cc:671] . unexpected pos 216448 vs 216340")
+
+    monkeypatch.setattr(checkpoint.torch, "save", short_write)
+    with pytest.raises(OSError, match=r"cannot write the checkpoint .*previous checkpoint .* is kept.*--resume"):
+        train(tiny_args(tmp_path, run_name="full", updates=2, checkpoint_every=1, resume=True))
+    assert path.read_bytes() == before
+    assert not path.with_name("checkpoint.pt.tmp").exists()
+
+
 def test_mismatched_checkpoint_raises_checkpoint_error(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     run_dir = train(tiny_args(tmp_path, run_name="mismatch", updates=1, checkpoint_every=1))

@@ -1,13 +1,15 @@
 """Checkpoints: model, optimizer, ε, counters, RNG states and the run's arguments, in one file.
 
 Writes are atomic (temporary file, then ``os.replace``), so an interrupted run leaves the
-previous checkpoint intact. A checkpoint that does not fit the model raises
+previous checkpoint intact; a write that fails (a full disk, say) raises ``OSError`` saying so
+and removes the partial file. A checkpoint that does not fit the model raises
 :class:`CheckpointError` naming the first mismatching key, before any weight is touched.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -40,8 +42,17 @@ def save(
         "state": state,
     }
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as exc:  # torch reports a short write as RuntimeError
+        tmp.unlink(missing_ok=True)
+        free = shutil.disk_usage(path.parent).free
+        kept = f"the previous checkpoint {path} is kept" if path.exists() else "no checkpoint was written yet"
+        raise OSError(
+            f"cannot write the checkpoint {tmp} ({free / 2**20:.1f} MiB free there; {exc}); {kept}. "
+            "Free some space and run the same command with --resume."
+        ) from exc
 
 
 def load(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
