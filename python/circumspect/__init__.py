@@ -11,6 +11,7 @@ from __future__ import annotations
 from . import errors
 from ._core import (
     COLOURS,
+    DEFAULT_VIEW_CACHE,
     NUM_COLOURS,
     NUM_SHAPES,
     SHAPES,
@@ -69,6 +70,7 @@ register_envs()
 
 __all__ = [
     "COLOURS",
+    "DEFAULT_VIEW_CACHE",
     "Dataset",
     "ENV_ID",
     "LABEL_KEYS",

@@ -13,6 +13,7 @@ __all__ = [
     "COLOURS",
     "NUM_SHAPES",
     "NUM_COLOURS",
+    "DEFAULT_VIEW_CACHE",
     "SceneConfig",
     "Scene",
     "Renderer",
@@ -32,6 +33,8 @@ SHAPES: list[str]
 COLOURS: list[str]
 NUM_SHAPES: int
 NUM_COLOURS: int
+#: Views a ``BatchEnv`` keeps per env for revisits unless told otherwise (``view_cache=``).
+DEFAULT_VIEW_CACHE: int
 
 @final
 class SceneConfig:

@@ -30,6 +30,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("COLOURS", Colour::ALL.map(Colour::name).to_vec())?;
     m.add("NUM_SHAPES", Shape::ALL.len())?;
     m.add("NUM_COLOURS", Colour::ALL.len())?;
+    m.add(
+        "DEFAULT_VIEW_CACHE",
+        circumspect_episode::DEFAULT_VIEW_CACHE,
+    )?;
     m.add_class::<py_scene::PySceneConfig>()?;
     m.add_class::<py_scene::PyScene>()?;
     m.add_class::<py_render::PyRenderer>()?;

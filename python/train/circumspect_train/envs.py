@@ -64,7 +64,7 @@ def make_env(
     source: str = "live",
     backend: str | None = None,
     actions: tuple[int, ...] = DEFAULT_ACTIONS,
-    view_cache: int = 8,
+    view_cache: int = cs.DEFAULT_VIEW_CACHE,
 ) -> cs.BatchEnv:
     """A ``circumspect.BatchEnv`` of ``num_envs`` square ``resolution``² episodes of ``steps`` frames,
     keeping ``view_cache`` views per env so that revisited views are copied, not rendered again."""

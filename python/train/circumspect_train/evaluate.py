@@ -58,7 +58,7 @@ class EvalArgs:
     """``live`` or a dataset directory."""
     backend: str | None = None
     """Renderer backend passed to the env."""
-    view_cache: int = 8
+    view_cache: int = cs.DEFAULT_VIEW_CACHE
     """Views kept per env for revisits (``BatchEnv(view_cache=...)``); the oracle's lookahead
     and revisits are copied, not rendered again. 0 renders every frame."""
     device: str = "auto"

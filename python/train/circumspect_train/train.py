@@ -80,7 +80,7 @@ class Args:
     """``live`` (render on demand, reseeded per update) or a dataset directory (in order; one process)."""
     backend: str | None = None
     """Renderer backend passed to the env (None = its default)."""
-    view_cache: int = 8
+    view_cache: int = cs.DEFAULT_VIEW_CACHE
     """Views kept per env for revisits within an episode (``BatchEnv(view_cache=...)``): a view
     seen again is copied, not rendered again (same bytes). 0 renders every frame."""
     preset: str = "small"
