@@ -38,6 +38,7 @@ from .errors import (
     EpisodeStateError,
     InfeasibleError,
     InvalidInputError,
+    LoadOrderError,
     RenderError,
     SceneGenerationError,
 )
@@ -88,6 +89,7 @@ __all__ = [
     "EpisodeStateError",
     "InfeasibleError",
     "InvalidInputError",
+    "LoadOrderError",
     "RenderError",
     "Renderer",
     "Scene",

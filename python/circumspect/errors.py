@@ -18,6 +18,7 @@ __all__ = [
     "AdapterError",
     "RenderError",
     "DatasetError",
+    "LoadOrderError",
 ]
 
 
@@ -59,3 +60,8 @@ class AdapterError(RenderError):
 
 class DatasetError(CircumspectError, OSError):
     """A dataset file is missing, truncated, foreign, or does not match the request."""
+
+
+class LoadOrderError(CircumspectError, ImportError):
+    """Importing a library now would crash the process, because a GL driver that clashes
+    with it was loaded first; the message says what to import earlier instead."""

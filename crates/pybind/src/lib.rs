@@ -18,6 +18,7 @@ mod arrays;
 mod dataset;
 mod errors;
 mod json;
+mod load_order;
 mod math;
 mod py_batch_env;
 mod py_render;
@@ -25,6 +26,7 @@ mod py_scene;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    circumspect_render::set_before_gl_init(load_order::before_gl_init);
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("SHAPES", Shape::ALL.map(Shape::name).to_vec())?;
     m.add("COLOURS", Colour::ALL.map(Colour::name).to_vec())?;

@@ -15,7 +15,8 @@ pub const BACKEND_ENV: &str = "CIRCUMSPECT_BACKEND";
 #[serde(rename_all = "snake_case")]
 pub enum Backend {
     /// A hardware adapter of any API if there is one, else the software Vulkan adapter
-    /// (lavapipe), else software GL (llvmpipe). `CIRCUMSPECT_BACKEND` overrides it.
+    /// (lavapipe), else software GL (llvmpipe). GL is probed only where a GPU device node
+    /// exists or Vulkan has no adapter (see `Gpu`). `CIRCUMSPECT_BACKEND` overrides it.
     #[default]
     Auto,
     /// Vulkan only (hardware first, then lavapipe).

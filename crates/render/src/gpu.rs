@@ -1,4 +1,18 @@
 //! `Gpu`: adapter choice and device creation, kept apart from any drawing.
+//!
+//! Which backends are probed matters beyond speed. Mesa's EGL loads its GL driver
+//! (`swrast_dri.so`, or any Mesa hardware driver) with `RTLD_GLOBAL`, and that driver links
+//! Mesa's `libLLVM`, so from then on Mesa's LLVM symbols sit in the process's global symbol
+//! scope. A library loaded afterwards that carries its own LLVM build and exports it
+//! without binding it to itself (triton's `libtriton.so`, which `torch._dynamo` and so every
+//! `torch.optim` optimizer imports) then resolves part of its LLVM against Mesa's and crashes.
+//! The Vulkan loader opens its drivers `RTLD_LOCAL`, so lavapipe does not do this. Hence
+//! [`Backend::Auto`] probes GL only where a hardware GL adapter could exist or nothing
+//! else works, and [`set_before_gl_init`] lets the embedding process (the Python bindings)
+//! load such libraries first, right before a GL driver is initialised.
+
+use std::path::Path;
+use std::sync::OnceLock;
 
 use crate::adapter_summary::{is_software, AdapterSummary};
 use crate::backend::Backend;
@@ -35,7 +49,39 @@ fn hardware_rank(info: &wgpu::AdapterInfo) -> u8 {
     }
 }
 
+static BEFORE_GL_INIT: OnceLock<fn()> = OnceLock::new();
+
+/// Register `hook` to run right before this process initialises a GL (EGL) driver, each
+/// time the GL backend is probed. Returns `false` (and keeps the first) when a hook is
+/// already set. The Python bindings use it to load LLVM-bundling libraries before Mesa's
+/// GL driver puts its LLVM into the global symbol scope (module doc).
+pub fn set_before_gl_init(hook: fn()) -> bool {
+    BEFORE_GL_INIT.set(hook).is_ok()
+}
+
+/// Whether this machine has a device node through which a hardware GL driver could reach
+/// a GPU (`/dev/dri/renderD*` or `card*`, NVIDIA's `/dev/nvidiactl`, WSL's `/dev/dxg`).
+/// Without one, every GL adapter is llvmpipe. Outside Linux: assume there is.
+fn gpu_device_nodes_present() -> bool {
+    if !cfg!(target_os = "linux") {
+        return true;
+    }
+    let dri = std::fs::read_dir("/dev/dri").is_ok_and(|entries| {
+        entries.flatten().any(|entry| {
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            name.starts_with("renderD") || name.starts_with("card")
+        })
+    });
+    dri || Path::new("/dev/nvidiactl").exists() || Path::new("/dev/dxg").exists()
+}
+
 fn adapters_of(backends: wgpu::Backends) -> Vec<wgpu::Adapter> {
+    if backends.contains(wgpu::Backends::GL) {
+        if let Some(hook) = BEFORE_GL_INIT.get() {
+            hook();
+        }
+    }
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
         backends,
         flags: wgpu::InstanceFlags::empty().with_env(),
@@ -69,8 +115,15 @@ fn choose_adapter(backend: Backend) -> Result<wgpu::Adapter, RenderError> {
                     return best_vulkan.ok_or_else(|| no_adapter("vulkan"));
                 }
             }
-            // No hardware Vulkan: a hardware GL adapter still beats software Vulkan.
-            let best_gl = adapters_of(wgpu::Backends::GL).into_iter().next();
+            // No hardware Vulkan: a hardware GL adapter still beats software Vulkan. Without
+            // a GPU device node there is none to find, and probing GL would load Mesa's GL
+            // driver for nothing (module doc), so then GL is probed only when Vulkan has
+            // no adapter at all.
+            let best_gl = if best_vulkan.is_none() || gpu_device_nodes_present() {
+                adapters_of(wgpu::Backends::GL).into_iter().next()
+            } else {
+                None
+            };
             match (best_vulkan, best_gl) {
                 (_, Some(gl)) if !is_software(&gl.get_info()) => Ok(gl),
                 (Some(vk), _) => Ok(vk),

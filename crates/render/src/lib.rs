@@ -16,7 +16,7 @@ pub use frames::{
     visible_pixels, FrameParts, FrameView, Frames, MASK_BACKGROUND, MASK_GROUND, MASK_OCCLUDER,
     MAX_OBJECTS,
 };
-pub use gpu::Gpu;
+pub use gpu::{set_before_gl_init, Gpu};
 pub use mesh::{Mesh, Vertex, GROUND_RADIUS_M};
 pub use render_request::RenderRequest;
 pub use renderer::{Renderer, LANES_ENV, MAX_LANES};

@@ -31,12 +31,6 @@ os.environ.setdefault("LP_NUM_THREADS", "0")
 # (docs/benchmarks.md, "Training"). One lane, unless the user says otherwise.
 os.environ.setdefault("CIRCUMSPECT_RENDER_LANES", "1")
 
-# Load order matters: torch._dynamo (pulled in lazily by every torch.optim optimizer) loads
-# triton's bundled LLVM. Loading it *after* the renderer has opened Mesa's software Vulkan
-# driver (lavapipe, which links its own LLVM) segfaults the process, so it is loaded here,
-# before any env exists.
-import torch._dynamo
-
 import circumspect as cs
 
 DEFAULT_ACTIONS = (-5, -2, -1, 0, 1, 2, 5)
