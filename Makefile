@@ -25,11 +25,12 @@ RUST_SOURCES := Cargo.toml Cargo.lock $(shell find crates src -name '*.rs' -o -n
 PY_SOURCES   := pyproject.toml $(shell find python/circumspect -type f 2>/dev/null)
 TRAIN_SOURCES := $(shell find python/train -type f -name '*.py' -o -name pyproject.toml 2>/dev/null)
 
-.PHONY: help demo test sysdeps venv wheel train-pkg rust-test py-test stubtest lint \
+.PHONY: help demo experiment test sysdeps venv wheel train-pkg rust-test py-test stubtest lint \
         bench bench-python clean
 
 help:
-	@echo "make demo    set everything up and run the small end-to-end experiment"
+	@echo "make demo    set everything up and run the small end-to-end experiment (about 14 min)"
+	@echo "make experiment  the longer run: 3 training seeds per setup (about 85 min)"
 	@echo "make test    set everything up and run every test"
 	@echo "make bench   Rust benches (settle, render, assignment, step)"
 	@echo "make bench-python  the Python-side benchmark script"
@@ -101,6 +102,11 @@ demo: sysdeps venv
 	./target/release/circumspect render --setup occluder --seed 0 --index 0 --out $(RESULTS)/contact-sheets/occluder
 	./target/release/circumspect render --setup plain --seed 0 --index 0 --out $(RESULTS)/contact-sheets/plain
 	$(VENV)/bin/circumspect-demo --out $(RESULTS)
+
+# 3 training seeds per setup, 2,048 test episodes per policy and setup, hierarchical bootstrap.
+experiment: sysdeps venv
+	$(MAKE) .stamps/train
+	$(VENV)/bin/circumspect-experiment --out $(RESULTS)/experiment
 
 # --- benchmarks -------------------------------------------------------------------------
 bench: sysdeps

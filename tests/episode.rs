@@ -218,7 +218,7 @@ fn bad_actions_and_stepping_past_the_episode_are_errors_that_change_nothing() {
 }
 
 #[test]
-fn train_and_test_splits_never_share_scenes() {
+fn train_val_and_test_splits_never_share_scenes() {
     let source = LiveSource::new(Backend::Auto).unwrap();
     let mut test_env = BatchEnv::new(
         small_config(),
@@ -239,6 +239,24 @@ fn train_and_test_splits_never_share_scenes() {
     assert!(test
         .iter()
         .all(|i| *i >= circumspect_episode::TEST_FIRST_INDEX));
+    let mut val_env = BatchEnv::new(
+        small_config(),
+        EnvConfig {
+            num_envs: 4,
+            split: Split::Val,
+            ..EnvConfig::default()
+        },
+        LiveSource::new(Backend::Auto).unwrap(),
+    )
+    .unwrap();
+    val_env.reset(Some(0)).unwrap();
+    let val: Vec<u64> = val_env.scenes().iter().map(|s| s.index).collect();
+    assert_eq!(
+        val,
+        (0..4)
+            .map(|i| circumspect_episode::VAL_FIRST_INDEX + i)
+            .collect::<Vec<_>>()
+    );
     // The next reset continues with new scenes.
     train_env.reset(None).unwrap();
     assert_eq!(train_env.scenes()[0].index, 4);

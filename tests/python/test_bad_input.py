@@ -130,8 +130,8 @@ def test_batch_env_bad_construction() -> None:
         cs.BatchEnv(1, actions=(1.5, 2))
     with pytest.raises(cs.InvalidInputError, match="actions"):
         cs.BatchEnv(1, actions=((0, 1),))  # a ring move needs several rings
-    with pytest.raises(cs.InvalidInputError, match="split"):
-        cs.BatchEnv(1, split="val")
+    with pytest.raises(cs.InvalidInputError, match="split.*`train`, `val` or `test`"):
+        cs.BatchEnv(1, split="validation")
     with pytest.raises(cs.InvalidInputError, match="backend"):
         cs.BatchEnv(1, backend="directx")
     with pytest.raises(cs.DatasetError) as excinfo:

@@ -26,6 +26,7 @@ from circumspect_train.model import (  # noqa: E402
     NUM_COLOURS,
     NUM_PAIRS,
     NUM_SHAPES,
+    FrameInput,
     HeadOutputs,
     Queries,
     SceneModel,
@@ -171,7 +172,7 @@ def test_exists_loss_is_own_question_and_balanced_pairs_half_each() -> None:
 
 def test_exists_head_answers_the_query_from_its_pair_score() -> None:
     torch.manual_seed(0)
-    model = SceneModel(model_config("small", embedding=16, head_hidden=8))
+    model = SceneModel(model_config("small-paper", embedding=16, head_hidden=8))
     s = torch.randn(10, 16)
     query = torch.stack([torch.arange(10) % NUM_SHAPES, (3 * torch.arange(10)) % NUM_COLOURS], dim=1)
     zeros2 = torch.zeros(10, 2, dtype=torch.int64)
@@ -205,7 +206,6 @@ def random_frame(rng: np.random.Generator, batch: int, m: int) -> tuple[HeadOutp
         enum_colour=t(batch, m, NUM_COLOURS),
         enum_position=t(batch, m, 3),
         enum_continue=t(batch, m),
-        q=t(batch, 7),
     )
     counts = rng.integers(1, m + 1, size=batch)
     shape = -np.ones((batch, m), np.int64)
@@ -241,6 +241,11 @@ def frame_labels_from(labels: dict) -> streams.FrameLabels:
         screen_visible=torch.zeros(batch),
         present_pairs=streams.present_pairs(
             torch.as_tensor(labels["object_shape"]), torch.as_tensor(labels["object_colour"])
+        ),
+        pair_position=streams.pair_positions(
+            torch.as_tensor(labels["object_shape"]),
+            torch.as_tensor(labels["object_colour"]),
+            torch.as_tensor(labels["object_position"]),
         ),
     )
 
@@ -305,13 +310,13 @@ def test_enumerate_loss_is_low_for_a_perfect_answer_in_any_slot_order() -> None:
 
 
 def test_evaluation_batchnorm_uses_batch_statistics_and_keeps_running_ones() -> None:
-    model = SceneModel(model_config("small", resolution=(32, 32), cnn_channels=(4, 4, 8, 8, 8)))
+    model = SceneModel(model_config("small-paper", resolution=(32, 32), cnn_channels=(4, 4, 8, 8, 8)))
     model.eval()
     model.use_batch_statistics()
     before = {k: v.clone() for k, v in model.state_dict().items() if "running" in k}
-    frame = torch.rand(4, 4, 32, 32) * 5.0
+    frame = FrameInput(torch.rand(4, 4, 32, 32) * 5.0)
     with torch.no_grad():
-        s, _ = model.step(frame, None)
+        s = model.step(frame, None)[0].embedding
     # the last batchnorm normalises over the batch: zero mean, unit variance per feature
     torch.testing.assert_close(s.mean(dim=0), torch.zeros(s.shape[1]), atol=1e-4, rtol=0)
     for key, value in model.state_dict().items():
@@ -347,8 +352,8 @@ def test_train_then_eval_smoke(tmp_path: Path) -> None:
          "--no-progress"]
     )  # fmt: skip
     rows = read_success_csv(out / "success.csv")
-    assert rows[0] == ["policy", *[f"frame_{i + 1}" for i in range(STEPS)]]
-    policies = [row[0] for row in rows[1:]]
+    assert rows[0] == ["policy", "tau_m", *[f"frame_{i + 1}" for i in range(STEPS)]]
+    policies = [row[0] for row in rows[1::4]]
     assert policies == [
         "random",
         "static+1",
@@ -357,9 +362,12 @@ def test_train_then_eval_smoke(tmp_path: Path) -> None:
         "greedy",
         "oracle",
     ]
-    values = np.array([[float(v) for v in row[1:]] for row in rows[1:]])
-    assert values.shape == (6, STEPS)
+    assert [row[1] for row in rows[1:5]] == ["0.1", "0.2", "0.3", "inf"]
+    values = np.array([[float(v) for v in row[2:]] for row in rows[1:]])
+    assert values.shape == (6 * 4, STEPS)
     assert ((values >= 0.0) & (values <= 1.0)).all()
+    # A looser tolerance can only accept more: S grows with τ.
+    assert (np.diff(values.reshape(6, 4, STEPS), axis=1) >= -1e-9).all()
     results = json.loads((out / "eval.json").read_text())
     assert results["episodes"] == 2
     for res in results["policies"].values():
@@ -369,8 +377,8 @@ def test_train_then_eval_smoke(tmp_path: Path) -> None:
             assert acc.shape == (STEPS,)
             assert ((acc >= 0) & (acc <= 1)).all()
         assert np.all(np.array(res["delta"]) > 0)
-    hist = results["policies"]["static+2"]["action_histogram"]
-    assert hist["2"] == 2 * (STEPS - 1) and sum(hist.values()) == hist["2"]
+    hist = np.array(results["policies"]["static+2"]["action_histogram_per_frame"])
+    assert hist.shape == (STEPS - 1, 7) and (hist[:, 5] == 2).all() and hist.sum() == 2 * (STEPS - 1)
     assert (out / "success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "delta.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "oracle" in proc.stdout
@@ -498,11 +506,13 @@ def test_demo_quick(tmp_path: Path) -> None:
     )  # fmt: skip
     for setup in ("plain", "occluder"):
         rows = read_success_csv(out / setup / "success.csv")
-        assert len(rows) == 7
+        assert len(rows) == 1 + 6 * 4
         assert (out / setup / "success.png").is_file()
         assert (out / setup / "delta.png").is_file()
+        episodes = read_success_csv(out / setup / "episodes.csv")
+        assert len(episodes) == 1 + 6 * 4 * 4  # policies × episodes × frames
     summary = read_success_csv(out / "summary.csv")
-    assert len(summary) == 1 + 2 * 6
+    assert len(summary) == 1 + 2 * 6 * 2
     assert "demo finished" in proc.stdout
 
 

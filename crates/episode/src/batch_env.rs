@@ -17,33 +17,51 @@ use crate::queries::Queries;
 use crate::step_labels::StepLabels;
 use crate::view_cache::{ViewCache, ViewCacheStats, DEFAULT_VIEW_CACHE};
 
-/// Scene indices of the test split start here; the train split uses `0..TEST_FIRST_INDEX`.
+/// Scene indices of the validation split start here; the train split uses
+/// `0..VAL_FIRST_INDEX`.
+pub const VAL_FIRST_INDEX: u64 = 1 << 39;
+/// Scene indices of the test split start here; the validation split uses
+/// `VAL_FIRST_INDEX..TEST_FIRST_INDEX`.
 pub const TEST_FIRST_INDEX: u64 = 1 << 40;
 /// Random-stream purpose of episode draws (start view, queries).
 const PURPOSE_EPISODE: u64 = 1;
 
-/// Which scene indices episodes draw from. The ranges never overlap.
+/// Which scene indices episodes draw from. The ranges never overlap: training, choosing
+/// settings and checkpoints (validation), and reported numbers (test) see disjoint scenes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Split {
     /// Indices `0, 1, 2, ...`.
     Train,
+    /// Indices `VAL_FIRST_INDEX, VAL_FIRST_INDEX + 1, ...`.
+    Val,
     /// Indices `TEST_FIRST_INDEX, TEST_FIRST_INDEX + 1, ...`.
     Test,
 }
 
 impl Split {
-    /// Parse `train` / `test`.
+    /// Parse `train` / `val` / `test`.
     ///
     /// # Errors
     /// `InvalidArgument` naming `split`.
     pub fn from_name(name: &str) -> Result<Self, EpisodeError> {
         match name {
             "train" => Ok(Split::Train),
+            "val" => Ok(Split::Val),
             "test" => Ok(Split::Test),
             other => Err(EpisodeError::InvalidArgument {
                 name: "split",
-                reason: format!("expected `train` or `test`, got `{other}`"),
+                reason: format!("expected `train`, `val` or `test`, got `{other}`"),
             }),
+        }
+    }
+
+    /// Lower-case name, as `from_name` takes it.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+            Split::Test => "test",
         }
     }
 
@@ -52,6 +70,7 @@ impl Split {
     pub fn first_index(self) -> u64 {
         match self {
             Split::Train => 0,
+            Split::Val => VAL_FIRST_INDEX,
             Split::Test => TEST_FIRST_INDEX,
         }
     }
@@ -206,6 +225,21 @@ impl<S: FrameSource> BatchEnv<S> {
     #[must_use]
     pub fn config(&self) -> &EnvConfig {
         &self.config
+    }
+
+    /// The view each action leads to from each view: row `v`, column `a` is where action
+    /// `a` moves a camera at view `v` (the rule `step` applies), `[total_views][n_actions]`.
+    #[must_use]
+    pub fn view_table(&self) -> Vec<Vec<usize>> {
+        (0..self.rig.views.len())
+            .map(|v| {
+                self.config
+                    .actions
+                    .iter()
+                    .map(|m| self.rig.step(v, m.d_azimuth, m.d_ring))
+                    .collect()
+            })
+            .collect()
     }
 
     /// The camera rig.

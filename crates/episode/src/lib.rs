@@ -12,7 +12,9 @@ pub use assignment::{
     linear_sum_assignment_with, Assignment, BatchAssignment, CostScalar, LsapSolver, Objective,
     Parallelism,
 };
-pub use batch_env::{BatchEnv, EnvConfig, Move, Split, StepOutput, TEST_FIRST_INDEX};
+pub use batch_env::{
+    BatchEnv, EnvConfig, Move, Split, StepOutput, TEST_FIRST_INDEX, VAL_FIRST_INDEX,
+};
 pub use dataset::{DatasetReader, DatasetSource};
 pub use error::EpisodeError;
 pub use frame_source::{FrameSource, LiveSource};

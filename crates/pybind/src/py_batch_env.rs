@@ -25,7 +25,9 @@ type DynEnv = BatchEnv<Box<dyn FrameSource>>;
 /// moves (ints) or, with several elevation rings, `(d_azimuth, d_ring)` pairs. `source` is
 /// "live" (render on demand) or a dataset directory written by `circumspect dump`.
 /// `view_cache` views per env are kept for revisits within an episode, so a view seen again
-/// is copied, not rendered again (byte-identical; 0 turns the cache off).
+/// is copied, not rendered again (byte-identical; 0 turns the cache off). `split` is
+/// "train", "val" or "test": disjoint scene index ranges, so validation and test scenes are
+/// never trained on.
 ///
 /// `reset(seed=None)`, `step(actions)` and `peek(actions)` return `(obs, labels)`: `obs` =
 /// `{"rgb": uint8 [B,H,W,3], "depth": float32 [B,H,W], "mask": uint8 [B,H,W]}`, `labels` =
@@ -290,6 +292,15 @@ impl PyBatchEnv {
         self.with_env(py, |env| env.views())
     }
 
+    /// int64 `[total_views, n_actions]`: the view that action `a` leads to from view `v`
+    /// (azimuth wraps around the ring, rings are clamped), the rule `step` applies.
+    fn view_table<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, numpy::PyArrayDyn<i64>>> {
+        let table = self.with_env(py, |env| env.view_table())?;
+        let (rows, cols) = (table.len(), self.env_config.actions.len());
+        let flat: Vec<i64> = table.into_iter().flatten().map(|v| v as i64).collect();
+        to_numpy(py, flat, &[rows, cols])
+    }
+
     #[getter]
     fn num_envs(&self) -> usize {
         self.env_config.num_envs
@@ -331,10 +342,7 @@ impl PyBatchEnv {
     }
     #[getter]
     fn split(&self) -> &'static str {
-        match self.env_config.split {
-            Split::Train => "train",
-            Split::Test => "test",
-        }
+        self.env_config.split.name()
     }
     #[getter]
     fn config(&self) -> PySceneConfig {

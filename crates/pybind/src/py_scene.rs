@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use circumspect_scene::{
     generate_scene as rust_generate_scene, generate_scenes, CameraRig, Scene, SceneConfig,
-    ViewLabels,
+    ViewLabels, ViewPose,
 };
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
@@ -174,6 +174,49 @@ impl PySceneConfig {
     fn total_views(&self) -> usize {
         self.inner.total_views()
     }
+    /// Every view's `world_from_camera` pose (OpenCV camera frame), float32 `[V, 4, 4]`
+    /// row-major, V = `total_views`; the same as `Scene.camera_poses()` of its scenes.
+    fn camera_poses<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let rig = CameraRig::from_config(&self.inner);
+        let rows: Vec<[[f32; 4]; 4]> = rig
+            .views
+            .iter()
+            .map(ViewPose::world_from_camera_rows)
+            .collect();
+        poses_array(py, &rows)
+    }
+    /// Every view's camera-base frame (origin at the camera's ground projection, +y the
+    /// horizontal viewing direction, +z up) as `world_from_camera_base`, float32 `[V, 4, 4]`
+    /// row-major: the frame that position answers are given in.
+    fn camera_base_poses<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let rig = CameraRig::from_config(&self.inner);
+        let rows: Vec<[[f32; 4]; 4]> = rig
+            .views
+            .iter()
+            .map(ViewPose::world_from_camera_base_rows)
+            .collect();
+        poses_array(py, &rows)
+    }
+    /// The intrinsics matrix K shared by every view, float32 `[3, 3]`.
+    fn intrinsics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let rig = CameraRig::from_config(&self.inner);
+        to_numpy(
+            py,
+            rig.intrinsics.k_rows().into_iter().flatten().collect(),
+            &[3, 3],
+        )
+    }
+}
+
+fn poses_array<'py>(
+    py: Python<'py>,
+    rows: &[[[f32; 4]; 4]],
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let data: Vec<f32> = rows
+        .iter()
+        .flat_map(|m| m.iter().flatten().copied())
+        .collect();
+    to_numpy(py, data, &[rows.len(), 4, 4])
 }
 
 /// A settled scene: objects, stacking relation, occluder, and the camera rig of its config.

@@ -176,6 +176,12 @@ impl ViewPose {
         )
     }
 
+    /// Row-major `world_from_camera_base`: the inverse of [`Self::camera_base_from_world`].
+    #[must_use]
+    pub fn world_from_camera_base_rows(&self) -> [[f32; 4]; 4] {
+        row_major(self.camera_base_from_world().inverse())
+    }
+
     /// World point → camera-frame point.
     #[must_use]
     pub fn to_camera(&self, point_world: Vec3) -> Vec3 {

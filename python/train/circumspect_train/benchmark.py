@@ -103,10 +103,13 @@ def main(argv: list[str] | None = None) -> None:
     checkpoint.load_model_state(model, payload, run_dir / "checkpoint.pt")
     env = make_env(
         setup=args.setup, num_envs=16, steps=args.steps, resolution=args.resolution, min_objects=3,
-        max_objects=6, seed=0, split="test",
+        max_objects=6, seed=0, split="val",
     )  # fmt: skip
     rounds = -(-args.eval_episodes // 16)
-    res = evaluate_policy(model, env, "static+2", rounds, 0, 0.1, torch.device("cpu"), progress=False)
+    run = evaluate_policy(model, env, "static+2", rounds, 0, 0.1, torch.device("cpu"), progress=False)
+    with np.errstate(all="ignore"):
+        streams_mean = {k: np.nanmean(v, axis=0).tolist() for k, v in run["metrics"].items()}
+    res = {"success_rate": run["success"].mean(axis=0).tolist(), "streams": streams_mean}
     counts, exists = [], []
     obs_labels = env.reset(seed=0)
     for r in range(rounds):

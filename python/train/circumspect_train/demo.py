@@ -1,10 +1,13 @@
 """The small end-to-end experiment: train ``small`` and evaluate every policy on both setups.
 
 ``circumspect-demo --out results/`` trains one model per setup (plain, occluder) on live
-scenes, evaluates random, static +1/+2/+5, greedy and oracle on held-out scenes, writes
-``results/<setup>/`` (success.csv, streams.csv, eval.json, success.png, delta.png) plus
-``results/summary.csv`` / ``summary.json``, and prints the success-rate tables. The defaults
-fit in about 15 minutes on a 2-core CPU; ``--quick`` runs a few updates only (for tests).
+scenes for a fixed number of updates, evaluates random (3 seeds), static +1/+2/+5, greedy and
+oracle on the same 512 test-split episodes, and writes ``results/<setup>/`` (episodes.csv,
+success.csv, streams.csv, eval.json, success.png, delta.png, trajectories.png) plus
+``results/summary.csv`` / ``summary.json``, and prints the tables with the greedy policy's
+paired differences. It does a fixed amount of work, so two machines give the same numbers for
+the same seed; on the 2-core VM it takes about 13 minutes (docs/benchmarks.md). ``--quick``
+runs a few updates and episodes only (for tests).
 """
 
 from __future__ import annotations
@@ -20,6 +23,9 @@ from circumspect_train.cli import parse, run_cli
 from circumspect_train.evaluate import POLICIES, EvalArgs, evaluate, format_table
 from circumspect_train.train import Args, run_name, train
 
+DEMO_UPDATES = 500
+"""Training updates per setup in the demo (16 episodes of 14 frames each)."""
+
 
 @dataclass
 class DemoArgs:
@@ -33,10 +39,10 @@ class DemoArgs:
     """Scene setups, one trained model each."""
     seed: int = 1
     """Training seed (the run names carry it)."""
-    updates: int = 1500
-    """Training updates per setup."""
-    max_minutes: float = 4.5
-    """Wall-clock cap of each setup's training, minutes."""
+    preset: str = "small"
+    """Model preset (``small``, ``small-paper``, ``paper``)."""
+    updates: int = DEMO_UPDATES
+    """Training updates per setup (a fixed amount of work, whatever the machine's speed)."""
     num_envs: int = 16
     """Episodes per training batch."""
     steps: int = 14
@@ -47,10 +53,14 @@ class DemoArgs:
     """Most objects per scene."""
     eps_end: float = 0.1
     """ε reached after ``updates`` updates: the demo's ε decay is eps_end**(1/updates)."""
-    eval_episodes: int = 256
-    """Held-out episodes per policy (about 30 s per setup for all six policies on 2 cores)."""
+    q_target: str = Args.q_target
+    """Q target (``circumspect-train --q-target``)."""
+    eval_episodes: int = 512
+    """Test episodes per policy (the same episodes for every policy)."""
     eval_seed: int = 0
-    """Seed of the held-out scene sequence."""
+    """Seed of the test scene sequence."""
+    random_seeds: int = 3
+    """Seeds of the random policy (its results are their mean)."""
     quick: bool = False
     """Tiny run (a few updates, short episodes) to check the pipeline."""
     threads: int = 2
@@ -62,7 +72,7 @@ class DemoArgs:
 def run_demo(args: DemoArgs) -> dict[str, Any]:
     """Train and evaluate every setup; returns {setup: eval results}."""
     if args.quick:
-        args.updates, args.num_envs, args.steps, args.eval_episodes = 3, 2, 4, 2
+        args.updates, args.num_envs, args.steps, args.eval_episodes = 3, 2, 4, 4
     out = Path(args.out)
     summary: dict[str, Any] = {"args": asdict(args), "setups": {}}
     started = time.perf_counter()
@@ -73,13 +83,14 @@ def run_demo(args: DemoArgs) -> dict[str, Any]:
             runs_dir=args.runs_dir,
             seed=args.seed,
             setup=setup,
+            preset=args.preset,
             max_objects=args.max_objects,
             resolution=args.resolution,
             steps=args.steps,
             num_envs=args.num_envs,
             updates=args.updates,
-            max_minutes=args.max_minutes,
             eps_decay=args.eps_end ** (1.0 / max(1, args.updates)),
+            q_target=args.q_target,
             checkpoint_every=max(1, args.updates // 4),
             threads=args.threads,
             progress=args.progress,
@@ -94,8 +105,10 @@ def run_demo(args: DemoArgs) -> dict[str, Any]:
                 episodes=args.eval_episodes,
                 num_envs=min(16, args.eval_episodes),
                 seed=args.eval_seed,
+                random_seeds=args.random_seeds,
+                trajectories=0 if args.quick else 4,
                 threads=args.threads,
-                title=f"{setup} setup, {args.resolution}×{args.resolution}",
+                title=f"{setup} setup, {args.resolution}×{args.resolution}, test split",
                 progress=args.progress,
             )
         )
@@ -106,19 +119,18 @@ def run_demo(args: DemoArgs) -> dict[str, Any]:
         summary["setups"][setup] = results
         print(
             f"\n{setup}: trained {train_summary['updates']} updates in {t_train:.0f} s "
-            f"({train_summary['episodes_per_s']:.1f} episodes/s, env share "
-            f"{100 * train_summary['env_time_share']:.0f}%), evaluated in {results['eval_seconds']:.0f} s"
+            f"({train_summary['episodes_per_s']:.1f} episodes/s), evaluated in {results['eval_seconds']:.0f} s"
         )
         print(format_table(results))
     summary["seconds"] = time.perf_counter() - started
     out.mkdir(parents=True, exist_ok=True)
     with (out / "summary.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
-        steps = args.steps
-        writer.writerow(["setup", "policy", *[f"frame_{i + 1}" for i in range(steps)]])
+        writer.writerow(["setup", "policy", "metric", *[f"frame_{i + 1}" for i in range(args.steps)]])
         for setup, results in summary["setups"].items():
             for policy, res in results["policies"].items():
-                writer.writerow([setup, policy, *[f"{v:.4f}" for v in res["success_rate"]]])
+                writer.writerow([setup, policy, "success", *[f"{v:.4f}" for v in res["success_rate"]]])
+                writer.writerow([setup, policy, "delta", *[f"{v:.4f}" for v in res["delta"]]])
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"\ndemo finished in {summary['seconds']:.0f} s; results in {out}/")
     return summary

@@ -32,9 +32,18 @@ os.environ.setdefault("LP_NUM_THREADS", "0")
 os.environ.setdefault("CIRCUMSPECT_RENDER_LANES", "1")
 
 import circumspect as cs
+from circumspect_train.geometry import Rig
+from circumspect_train.model import FrameInput, ModelConfig
 
 DEFAULT_ACTIONS = (-5, -2, -1, 0, 1, 2, 5)
 _SEED_STRIDE = 1 << 32
+
+
+def pick_device(name: str, local_rank: int = 0) -> torch.device:
+    """``auto`` → CUDA (this rank's GPU) if available, else CPU; anything else as given."""
+    if name == "auto":
+        name = f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu"
+    return torch.device(name)
 
 
 def scene_seed(run_seed: int, update: int, rank: int = 0, world_size: int = 1) -> int:
@@ -84,3 +93,45 @@ def frame_tensor(obs: dict[str, np.ndarray], depth_scale_m: float, device: torch
     depth = torch.as_tensor(np.asarray(obs["depth"]), device=device)
     colour = rgb.permute(0, 3, 1, 2).float() / 255.0
     return torch.cat([colour, (depth.float() / depth_scale_m).unsqueeze(1)], dim=1)
+
+
+def rig_for(config: ModelConfig, env: cs.BatchEnv, device: torch.device) -> Rig | None:
+    """The camera rig of ``env`` (and its action set) as tensors, if the model uses geometry
+    (point maps, ego-motion, lookahead)."""
+    if config.geometry_input or config.enumerate_head == "pairs":
+        return Rig(env.config, device, env.view_table())
+    return None
+
+
+def visit(visited: torch.Tensor | None, labels: dict[str, np.ndarray], rig: Rig | None) -> torch.Tensor | None:
+    """Absolute view-visit counts [B, V] after seeing this frame's views (None starts an
+    episode); None without a rig."""
+    if rig is None:
+        return None
+    views = torch.as_tensor(np.asarray(labels["view"]), device=rig.device)
+    if visited is None:
+        visited = torch.zeros(views.shape[0], rig.n_views, device=rig.device)
+    return visited.scatter_add(1, views[:, None], torch.ones(views.shape[0], 1, device=rig.device))
+
+
+def frame_input(
+    obs: dict[str, np.ndarray],
+    labels: dict[str, np.ndarray],
+    previous_views: torch.Tensor | None,
+    rig: Rig | None,
+    depth_scale_m: float,
+    device: torch.device,
+    visited: torch.Tensor | None = None,
+) -> FrameInput:
+    """One observation as model input: the image (:func:`frame_tensor`) and, with a ``rig``, the
+    point map and the ego-motion from ``previous_views`` (None on an episode's first frame) to
+    this frame's views (``labels["view"]``); with ``visited`` (:func:`visit`, this frame
+    included), the lookahead of the next moves."""
+    image = frame_tensor(obs, depth_scale_m, device)
+    if rig is None:
+        return FrameInput(image)
+    views = torch.as_tensor(np.asarray(labels["view"]), device=device)
+    depth = torch.as_tensor(np.asarray(obs["depth"]), device=device).float()
+    motion = None if previous_views is None else rig.motion(previous_views, views)
+    lookahead = None if visited is None else rig.lookahead(visited, views)
+    return FrameInput(image, rig.point_map(depth, views), motion, lookahead)

@@ -2,13 +2,28 @@
 
 For each policy — ``random``, ``static+1``, ``static+2``, ``static+5``, ``greedy`` (argmax Q)
 and ``oracle`` (peek every action, take the one whose next frame gives the lowest true δ) —
-every policy sees the same test scenes from the same start views. Batchnorm normalises
-with the statistics of the current frame's batch of episodes, as in training
-(:meth:`SceneModel.use_batch_statistics`). After each of the T frames
-we record the enumerate stream's success rate (``circumspect.success_rate_batch``, positions
-in the current camera-base frame) and every stream's accuracy or error. Written as
-``success.csv``, ``streams.csv``, ``eval.json`` and the plots ``success.png`` (success rate) and
-``delta.png`` (mean δ) against frames seen.
+every policy sees the same scenes, from the same start views, with the same queries: episode
+``e`` is the same for all of them. Scenes come from the ``test`` split (``val`` for choosing
+settings and checkpoints; neither is ever trained on). Batchnorm normalises with the
+statistics of the current frame's batch of episodes, as in training
+(:meth:`SceneModel.use_batch_statistics`). The random policy runs with ``random_seeds``
+seeds and its per-episode results are their mean.
+
+After each of the T frames it records the enumerate stream's success rate S
+(``circumspect.success_rate_batch``, positions in the current camera-base frame) at τ = 0.1,
+0.2, 0.3 m and ∞ (only shape and colour count), δ, the enumerate metrics (matched position
+error, shape and colour accuracy, precision, recall) and every stream's accuracy or error,
+and the actions. The greedy policy is compared with every other policy on the paired
+per-episode differences, with 95 % intervals of a bootstrap that resamples 16-env batches and
+Holm's correction across the baselines (``stats.py``). Written under ``--out``:
+
+- ``episodes.csv``: ``policy,episode,frame,success,delta``, one row per policy, episode and
+  frame 1..T (S at τ = ``--tau``), the raw results behind every number;
+- ``success.csv`` (S per policy, τ and frame), ``streams.csv``, ``eval.json`` (everything,
+  with the comparisons and the action histograms per frame);
+- ``success.png`` (the paper's Figure 3, with 95 % bands), ``delta.png`` and
+  ``trajectories.png`` (a few scenes from above: each policy's views in order and what it
+  enumerated at two frames, against the true objects).
 """
 
 from __future__ import annotations
@@ -25,13 +40,20 @@ import torch
 from tqdm import tqdm
 
 import circumspect as cs
-from circumspect_train import checkpoint, streams
+from circumspect_train import checkpoint, stats, streams
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import frame_tensor, make_env
-from circumspect_train.model import HeadOutputs, LstmState, SceneModel
-from circumspect_train.plots import plot_delta, plot_success
+from circumspect_train.envs import frame_input, make_env, pick_device, rig_for, visit
+from circumspect_train.geometry import Rig
+from circumspect_train.model import ModelState, SceneModel, StepOutput
+from circumspect_train.plots import plot_delta, plot_success, plot_trajectories
 
 POLICIES = ("random", "static+1", "static+2", "static+5", "greedy", "oracle")
+BASELINES = ("random", "static+1", "static+2", "static+5")
+"""The policies the learned greedy policy must beat (Holm's correction runs across them)."""
+TAUS = (0.1, 0.2, 0.3, float("inf"))
+"""Position tolerances of the reported success rates, metres (at ∞ only shape and colour count)."""
+EARLY_FRAMES = (2, 6)
+"""Frames (1-based, inclusive) over which the head start is measured."""
 
 
 @dataclass
@@ -41,19 +63,27 @@ class EvalArgs:
     checkpoint: str = "runs/circumspect__plain__s1/checkpoint.pt"
     """Checkpoint written by ``circumspect-train``."""
     out: str = "results"
-    """Output directory for success.csv, streams.csv, eval.json, success.png and delta.png."""
+    """Output directory (episodes.csv, success.csv, streams.csv, eval.json and the plots)."""
     policies: tuple[str, ...] = POLICIES
     """Policies to evaluate (any of random, static+1, static+2, static+5, static+K, greedy, oracle)."""
-    episodes: int = 64
-    """Held-out episodes per policy (rounded up to whole batches)."""
+    episodes: int = 512
+    """Episodes per policy (rounded up to whole batches)."""
     num_envs: int = 16
-    """Episodes per batch."""
+    """Episodes per batch (the bootstrap's clusters)."""
+    split: str = "test"
+    """Scene split: ``test`` for reported numbers, ``val`` for choosing settings and checkpoints."""
     seed: int = 0
-    """Seed of the test scene sequence and of the random policy."""
+    """Seed of the evaluated scene sequence (scenes, start views, queries)."""
+    random_seeds: int = 3
+    """Seeds of the random policy; its per-episode results are the mean over them."""
     setup: str | None = None
     """Scene setup; default the one the checkpoint was trained on."""
     tau: float = 0.1
-    """Position tolerance of a correct enumerated object, metres."""
+    """Position tolerance of a correct enumerated object, metres (episodes.csv, comparisons)."""
+    trajectories: int = 4
+    """Scenes shown in trajectories.png (0: no plot)."""
+    replicates: int = 4000
+    """Bootstrap replicates."""
     source: str = "live"
     """``live`` or a dataset directory."""
     backend: str | None = None
@@ -77,10 +107,13 @@ def _static_move(policy: str) -> int:
 
 def choose_actions(
     policy: str,
-    out: HeadOutputs,
+    out: StepOutput,
     env: cs.BatchEnv,
     model: SceneModel,
-    state: LstmState,
+    state: ModelState,
+    views: torch.Tensor,
+    visited: torch.Tensor | None,
+    rig: Rig | None,
     rng: np.random.Generator,
     device: torch.device,
 ) -> np.ndarray:
@@ -100,9 +133,12 @@ def choose_actions(
         for a in range(env.n_actions):
             obs, labels = env.peek(np.full(batch, a, dtype=np.int64))
             lab = streams.frame_labels(labels, model.config.resolution, device)
-            s, _ = model.step(frame_tensor(obs, model.config.depth_scale_m, device), state)
-            peek_out = model.heads(s, lab.queries)
-            next_delta[a] = streams.delta(streams.stream_losses(peek_out, lab)).cpu().numpy()
+            frame = frame_input(
+                obs, labels, views, rig, model.config.depth_scale_m, device, visit(visited, labels, rig)
+            )
+            peek_out, _ = model.step(frame, state)
+            heads = model.heads(peek_out.embedding, lab.queries, peek_out.pairs)
+            next_delta[a] = streams.delta(streams.stream_losses(heads, lab)).cpu().numpy()
         return next_delta.argmin(axis=0)
     raise ValueError(f"unknown policy {policy!r}; choose from {POLICIES} or static+K")
 
@@ -117,87 +153,216 @@ def evaluate_policy(
     tau: float,
     device: torch.device,
     progress: bool,
+    taus: tuple[float, ...] = TAUS,
+    keep_trajectories: int = 0,
+    policy_seed: int | None = None,
 ) -> dict[str, Any]:
-    """Per-frame success rate, δ and stream metrics of ``policy`` over ``rounds`` batches."""
+    """Per-episode and per-frame success rate (at ``tau`` and every τ of ``taus``), δ, stream
+    and enumerate metrics and actions of ``policy`` over ``rounds`` batches of the env's
+    scenes from ``env.reset(seed=seed)`` on; the random policy draws from ``policy_seed``
+    (default ``seed``). With ``keep_trajectories`` > 0, the views and the enumerated objects
+    of that many first episodes are kept too."""
     model.eval()
     model.use_batch_statistics()
-    rng = np.random.default_rng(seed)
-    steps = env.steps
-    success = np.zeros((rounds * env.num_envs, steps))
+    rig = rig_for(model.config, env, device)
+    rng = np.random.default_rng(seed if policy_seed is None else policy_seed)
+    steps, batch = env.steps, env.num_envs
+    n = rounds * batch
+    success = np.zeros((n, steps))
+    success_at = {t: np.zeros((n, steps)) for t in taus}
     deltas = np.zeros_like(success)
+    actions_taken = np.zeros((n, steps - 1), dtype=np.int64)
     metrics: dict[str, np.ndarray] = {}
-    actions_taken = np.zeros(env.n_actions, dtype=np.int64)
+    trajectories: list[dict[str, Any]] = []
     for r in tqdm(range(rounds), desc=policy, disable=not progress, leave=False):
         obs, labels = env.reset(seed=seed) if r == 0 else env.reset()
-        rows = slice(r * env.num_envs, (r + 1) * env.num_envs)
-        state = None
+        rows = slice(r * batch, (r + 1) * batch)
+        state: ModelState | None = None
+        previous: torch.Tensor | None = None
+        visited: torch.Tensor | None = None
+        kept = [
+            {"scene_index": sc.index, "views": [], "predicted": [], "truth": []}
+            for sc in (env.scenes()[: max(0, keep_trajectories - r * batch)])
+        ]
         for i in range(steps):
             lab = streams.frame_labels(labels, model.config.resolution, device)
-            s, next_state = model.step(frame_tensor(obs, model.config.depth_scale_m, device), state)
-            out = model.heads(s, lab.queries)
-            success[rows, i] = cs.success_rate_batch(streams.enumerated_objects(out), streams.true_objects(labels), tau)
-            deltas[rows, i] = streams.delta(streams.stream_losses(out, lab)).cpu().numpy()
-            for name, value in streams.stream_metrics(out, lab, model.config.resolution).items():
+            visited = visit(visited, labels, rig)
+            frame = frame_input(obs, labels, previous, rig, model.config.depth_scale_m, device, visited)
+            views = torch.as_tensor(np.asarray(labels["view"]), device=device)
+            out, state = model.step(frame, state)
+            heads = model.heads(out.embedding, lab.queries, out.pairs)
+            preds, truths = streams.enumerated_objects(heads), streams.true_objects(labels)
+            success[rows, i] = cs.success_rate_batch(preds, truths, tau)
+            for t in taus:
+                success_at[t][rows, i] = cs.success_rate_batch(preds, truths, t)
+            deltas[rows, i] = streams.delta(streams.stream_losses(heads, lab)).cpu().numpy()
+            frame_metrics = streams.stream_metrics(heads, lab, model.config.resolution)
+            frame_metrics |= streams.enumerate_metrics(preds, truths, tau)
+            for name, value in frame_metrics.items():
                 metrics.setdefault(name, np.zeros_like(success))[rows, i] = value
+            for b, traj in enumerate(kept):
+                traj["views"].append(int(labels["view"][b]))
+                traj["predicted"].append(preds[b].tolist())
+                traj["truth"].append(truths[b].tolist())
             if i == steps - 1:
                 break
-            actions = choose_actions(policy, out, env, model, next_state, rng, device)
-            actions_taken += np.bincount(actions, minlength=env.n_actions)
+            actions = choose_actions(policy, out, env, model, state, views, visited, rig, rng, device)
+            actions_taken[rows, i] = actions
             obs, labels = env.step(actions)
-            state = next_state
-    with np.errstate(all="ignore"):
-        stream_table = {
-            name: [float(v) for v in (np.nanmean(values, axis=0) if np.isfinite(values).any() else values[0] * np.nan)]
-            for name, values in metrics.items()
-        }
+            previous = views
+        trajectories += kept
     return {
-        "success_rate": success.mean(axis=0).tolist(),
-        "delta": deltas.mean(axis=0).tolist(),
-        "streams": stream_table,
-        "action_histogram": dict(zip([str(a) for a in env.actions], actions_taken.tolist(), strict=True)),
+        "success": success,
+        "success_at": success_at,
+        "delta": deltas,
+        "actions": actions_taken,
+        "metrics": metrics,
+        "trajectories": trajectories,
     }
 
 
-def write_results(results: dict[str, Any], out_dir: Path, title: str) -> None:
-    """success.csv, streams.csv, eval.json, success.png and delta.png under ``out_dir``."""
+def early_mean(values: np.ndarray) -> np.ndarray:
+    """[N, T] per-episode values → [N] their mean over :data:`EARLY_FRAMES`."""
+    first, last = EARLY_FRAMES
+    return values[:, first - 1 : last].mean(axis=1)
+
+
+def compare(
+    per_episode: dict[str, dict[str, np.ndarray]], clusters: np.ndarray, replicates: int, seed: int = 0
+) -> dict[str, Any]:
+    """The greedy policy against every other policy: paired bootstrap intervals of the mean
+    difference (greedy − other) of S (frames 2–6 mean, frame T, each frame) and of δ (frames
+    2–6 mean, each frame; lower is better, so the difference is other − greedy), with Holm's
+    correction across :data:`BASELINES` for the two early-frame summaries."""
+    if "greedy" not in per_episode:
+        return {}
+    greedy = per_episode["greedy"]
+    out: dict[str, Any] = {}
+    for other, res in per_episode.items():
+        if other == "greedy":
+            continue
+
+        def boot(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+            return stats.cluster_bootstrap(a, b, clusters, replicates=replicates, seed=seed).as_dict()
+
+        out[other] = {
+            "success_early": boot(early_mean(greedy["success"]), early_mean(res["success"])),
+            "success_last": boot(greedy["success"][:, -1], res["success"][:, -1]),
+            "delta_early": boot(early_mean(res["delta"]), early_mean(greedy["delta"])),
+            "success_per_frame": [
+                boot(greedy["success"][:, i], res["success"][:, i]) for i in range(greedy["success"].shape[1])
+            ],
+            "delta_per_frame": [
+                boot(res["delta"][:, i], greedy["delta"][:, i]) for i in range(greedy["delta"].shape[1])
+            ],
+        }
+    baselines = [b for b in BASELINES if b in out]
+    for key in ("success_early", "delta_early"):
+        corrected = stats.holm({b: out[b][key]["p_value"] for b in baselines})
+        for b in baselines:
+            out[b][key]["holm"] = corrected[b]
+    return out
+
+
+def write_results(results: dict[str, Any], per_episode: dict[str, dict[str, np.ndarray]], out_dir: Path) -> None:
+    """episodes.csv, success.csv, streams.csv and eval.json under ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    policies = results["policies"]
     steps = results["steps"]
+    with (out_dir / "episodes.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["policy", "episode", "frame", "success", "delta"])
+        for policy, res in per_episode.items():
+            success, delta = res["success"], res["delta"]
+            for e in range(success.shape[0]):
+                for i in range(steps):
+                    writer.writerow([policy, e, i + 1, f"{success[e, i]:.6g}", f"{delta[e, i]:.6g}"])
     with (out_dir / "success.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["policy", *[f"frame_{i + 1}" for i in range(steps)]])
-        for policy, res in policies.items():
-            writer.writerow([policy, *[f"{v:.4f}" for v in res["success_rate"]]])
+        writer.writerow(["policy", "tau_m", *[f"frame_{i + 1}" for i in range(steps)]])
+        for policy, res in results["policies"].items():
+            for tau, values in res["success_at"].items():
+                writer.writerow([policy, tau, *[f"{v:.4f}" for v in values]])
     with (out_dir / "streams.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["policy", "metric", "mean_over_frames", "first_frame", "last_frame"])
-        for policy, res in policies.items():
+        for policy, res in results["policies"].items():
             rows = {"delta": res["delta"], **res["streams"]}
             for metric, values in rows.items():
                 arr = np.asarray(values, dtype=np.float64)
                 mean = float(np.nanmean(arr)) if np.isfinite(arr).any() else float("nan")
                 writer.writerow([policy, metric, f"{mean:.4f}", f"{arr[0]:.4f}", f"{arr[-1]:.4f}"])
     (out_dir / "eval.json").write_text(json.dumps(results, indent=2))
-    plot_success({p: r["success_rate"] for p, r in policies.items()}, out_dir / "success.png", title)
-    plot_delta({p: r["delta"] for p, r in policies.items()}, out_dir / "delta.png", title)
+
+
+def _nanmean(values: np.ndarray) -> list[float]:
+    with np.errstate(all="ignore"):
+        means = np.nanmean(values, axis=0) if np.isfinite(values).any() else values[0] * np.nan
+    return [float(v) for v in means]
+
+
+def summarise(run: dict[str, Any], clusters: np.ndarray, n_actions: int, replicates: int) -> dict[str, Any]:
+    """Per-frame means (with 95 % bands of S and δ) of one policy's run of :func:`evaluate_policy`."""
+
+    def band(values: np.ndarray) -> list[list[float]]:
+        zeros = np.zeros(values.shape[0])
+        cis = [
+            stats.cluster_bootstrap(values[:, i], zeros, clusters, replicates=replicates)
+            for i in range(values.shape[1])
+        ]
+        return [[c.low for c in cis], [c.high for c in cis]]
+
+    actions = run["actions"]
+    return {
+        "success_rate": run["success"].mean(axis=0).tolist(),
+        "success_band": band(run["success"]),
+        "success_at": {str(t): v.mean(axis=0).tolist() for t, v in run["success_at"].items()},
+        "delta": run["delta"].mean(axis=0).tolist(),
+        "delta_band": band(run["delta"]),
+        "success_early": float(early_mean(run["success"]).mean()),
+        "delta_early": float(early_mean(run["delta"]).mean()),
+        "streams": {name: _nanmean(values) for name, values in run["metrics"].items()},
+        "action_histogram_per_frame": [
+            np.bincount(actions[:, i], minlength=n_actions).tolist() for i in range(actions.shape[1])
+        ],
+    }
 
 
 def format_table(results: dict[str, Any]) -> str:
-    """The success-rate and mean-δ tables (policies × frames) as aligned text."""
+    """Per-frame S (τ = 0.1 m) and mean δ of every policy, and the greedy policy's paired
+    differences against each baseline (95 % intervals), as aligned text."""
     steps = results["steps"]
-    head = f"{'policy':<10}" + "".join(f"{i + 1:>6}" for i in range(steps))
+    head = f"{'policy':<10}" + "".join(f"{i + 1:>6}" for i in range(steps)) + "   2-6"
     lines = []
-    for key, caption in (("success_rate", "success rate"), ("delta", "mean δ (sum of stream losses)")):
+    for key, caption in (("success_rate", "success rate S (tau = 0.1 m)"), ("delta", "mean δ (sum of stream losses)")):
         lines += [f"{caption}, after each frame:", head]
+        early = "success_early" if key == "success_rate" else "delta_early"
         for policy, res in results["policies"].items():
-            lines.append(f"{policy:<10}" + "".join(f"{v:6.3f}" if v < 10 else f"{v:6.2f}" for v in res[key]))
+            cells = "".join(f"{v:6.3f}" if abs(v) < 10 else f"{v:6.2f}" for v in res[key])
+            lines.append(
+                f"{policy:<10}{cells}{res[early]:6.3f}"
+                if abs(res[early]) < 10
+                else f"{policy:<10}{cells}{res[early]:6.2f}"
+            )
+    comparisons = results.get("comparisons", {})
+    if comparisons:
+        lines.append("greedy minus baseline, frames 2-6 mean [95% CI] (delta: baseline minus greedy), Holm-adjusted p:")
+        for other, c in comparisons.items():
+            s, d = c["success_early"], c["delta_early"]
+            ps = f" p_holm {s['holm']['p_adjusted']:.3f}" if "holm" in s else ""
+            pd = f" p_holm {d['holm']['p_adjusted']:.3f}" if "holm" in d else ""
+            lines.append(
+                f"  vs {other:<9} S {s['mean']:+.3f} [{s['low']:+.3f}, {s['high']:+.3f}]{ps}   "
+                f"δ {d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]{pd}"
+            )
     return "\n".join(lines)
 
 
 def evaluate(args: EvalArgs) -> dict[str, Any]:
     """Evaluate every policy of ``args`` and write the outputs; returns the results dict."""
+    if args.random_seeds < 1:
+        raise ValueError(f"random_seeds must be at least 1, got {args.random_seeds}")
     torch.set_num_threads(args.threads)
-    device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device)
+    device = pick_device(args.device)
     ckpt_path = Path(args.checkpoint)
     payload = checkpoint.load(ckpt_path, map_location=device)
     config = checkpoint.model_config_of(payload)
@@ -215,31 +380,79 @@ def evaluate(args: EvalArgs) -> dict[str, Any]:
         min_objects=train_args["min_objects"],
         max_objects=config.max_objects,
         seed=args.seed,
-        split="test",
+        split=args.split,
         source=args.source,
         backend=args.backend,
         view_cache=args.view_cache,
     )
+    clusters = np.repeat(np.arange(rounds), num_envs)
     results: dict[str, Any] = {
         "checkpoint": str(ckpt_path),
         "trained_updates": payload["state"]["update"],
         "setup": setup,
+        "split": args.split,
         "episodes": rounds * num_envs,
         "steps": env.steps,
         "tau": args.tau,
         "seed": args.seed,
+        "actions": list(env.actions),
         "args": asdict(args),
         "policies": {},
         "seconds": {},
     }
+    per_episode: dict[str, dict[str, np.ndarray]] = {}
+    trajectories: dict[str, list[dict[str, Any]]] = {}
     for policy in args.policies:
         t0 = time.perf_counter()
-        results["policies"][policy] = evaluate_policy(
-            model, env, policy, rounds, args.seed, args.tau, device, args.progress
-        )
+        seeds = range(args.random_seeds) if policy == "random" else range(1)
+        runs = [
+            evaluate_policy(
+                model,
+                env,
+                policy,
+                rounds,
+                args.seed,
+                args.tau,
+                device,
+                args.progress,
+                keep_trajectories=args.trajectories if k == 0 else 0,
+                policy_seed=args.seed + k,
+            )  # fmt: skip
+            for k in seeds
+        ]
+        run = runs[0]
+        if len(runs) > 1:  # the random policy: per-episode means over its seeds
+            run = {
+                "success": np.mean([r["success"] for r in runs], axis=0),
+                "success_at": {t: np.mean([r["success_at"][t] for r in runs], axis=0) for t in runs[0]["success_at"]},
+                "delta": np.mean([r["delta"] for r in runs], axis=0),
+                "actions": np.concatenate([r["actions"] for r in runs]),
+                "metrics": {k: np.mean([r["metrics"][k] for r in runs], axis=0) for k in runs[0]["metrics"]},
+                "trajectories": runs[0]["trajectories"],
+            }
+        per_episode[policy] = {"success": run["success"], "delta": run["delta"]}
+        trajectories[policy] = run["trajectories"]
+        results["policies"][policy] = summarise(run, clusters, env.n_actions, args.replicates)
         results["seconds"][policy] = time.perf_counter() - t0
-    write_results(results, Path(args.out), args.title or f"{setup} setup")
+    results["comparisons"] = compare(per_episode, clusters, args.replicates)
+    out_dir = Path(args.out)
+    write_results(results, per_episode, out_dir)
+    title = args.title or f"{setup} setup, {args.split} split"
+    policies = results["policies"]
+    plot_success(
+        {p: (r["success_rate"], r["success_band"]) for p, r in policies.items()}, out_dir / "success.png", title
+    )
+    plot_delta({p: (r["delta"], r["delta_band"]) for p, r in policies.items()}, out_dir / "delta.png", title)
+    if args.trajectories:
+        scenes = env_scenes(env, args.seed, min(args.trajectories, num_envs))
+        plot_trajectories(scenes, trajectories, env.config, out_dir / "trajectories.png", title)
     return results
+
+
+def env_scenes(env: cs.BatchEnv, seed: int, count: int) -> list[cs.Scene]:
+    """The first ``count`` scenes of the env's sequence from ``seed`` (the first batch)."""
+    env.reset(seed=seed)
+    return env.scenes()[:count]
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,9 +1,15 @@
 """The CNN-LSTM scene model with its seven stream heads and the Q head (paper §III-B).
 
 One call of :meth:`SceneModel.step` consumes one RGB-D frame per env, advances the LSTM
-state and returns the scene embedding s_i; :meth:`SceneModel.heads` turns embeddings (of one
-frame, or of every frame of an episode at once) into every head's output. The model knows nothing about
-losses, rewards or environments: that is ``streams.py`` and ``rl.py``.
+state (and, with the per-pair readout, the pair memory of ``perception.py``) and returns the
+scene embedding s_i and the Q values; :meth:`SceneModel.heads` turns embeddings (of one
+frame, or of every frame of an episode at once) into every head's output. The model knows
+nothing about losses, rewards or environments: that is ``streams.py`` and ``rl.py``.
+
+The enumerate stream has two designs (``ModelConfig.enumerate_head``): the paper's LSTM
+decoder, whose slots are matched to the objects by the Hungarian method, and the per-pair
+readout with its memory across frames (``perception.py``), which uses the depth channel's
+geometry and the camera's ego-motion (``geometry.py``).
 """
 
 from __future__ import annotations
@@ -15,13 +21,24 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
-NUM_SHAPES = 6
-NUM_COLOURS = 8
+from circumspect_train.geometry import Lookahead, Motion
+from circumspect_train.perception import (
+    MEMORY_FEATURES,
+    NUM_COLOURS,
+    NUM_PAIRS,
+    NUM_SHAPES,
+    DenseOutput,
+    PairMemory,
+    PairReadout,
+    PairState,
+    cell_points,
+)
+
 QUERY_DIM = NUM_SHAPES + NUM_COLOURS
-NUM_PAIRS = NUM_SHAPES * NUM_COLOURS
 ON_TOP_CLASSES = 1 + NUM_SHAPES * NUM_COLOURS  # none, or one (shape, colour) pair
 BELOW_SHAPE_CLASSES = 1 + NUM_SHAPES  # none, or one shape
 ENUM_OUTPUTS = NUM_SHAPES + NUM_COLOURS + 3 + 1  # shape logits, colour logits, xyz, continue
+ENUMERATE_HEADS = ("pairs", "decoder")
 
 
 @dataclass(frozen=True)
@@ -34,6 +51,10 @@ class ModelConfig:
     """Most objects a scene holds (M): count classes 0..M, enumerate decoder steps."""
     n_actions: int = 7
     """Outputs of the Q head, one per action."""
+    n_views: int = 36
+    """Views per ring of the camera rig (the Q head's view-visit counts)."""
+    n_rings: int = 1
+    """Rings of the camera rig."""
     cnn_channels: tuple[int, ...] = (16, 32, 32, 64, 64)
     """Output channels of the five stride-2 conv layers."""
     lstm_hidden: int = 256
@@ -58,7 +79,43 @@ class ModelConfig:
     """Add each of the last three conv layers' channel-wise global max to the flattened
     CNN output: position-free "is there such a patch anywhere" features for the questions
     about what the scene holds."""
+    enumerate_head: str = "pairs"
+    """``decoder``: the paper's LSTM decoder, one object per step, matched to the objects by
+    the Hungarian method on position. ``pairs``: the per-pair readout of the CNN's dense map
+    with a memory across frames (``perception.py``), no matching needed."""
+    geometry_input: bool = True
+    """Give the CNN each pixel's surface point in the camera-base frame (from depth and the
+    camera's intrinsics) as three more input channels. ``pairs`` needs the point map anyway."""
+    point_mean: tuple[float, float, float] = (0.0, 1.6, 0.1)
+    """Mean subtracted from the point-map channels (x, y, z metres; y is about the ring radius)."""
+    point_std: tuple[float, float, float] = (0.5, 0.5, 0.15)
+    """Std the point-map channels are divided by."""
+    dense_channels: int = 32
+    """Channels of the two dilated convolutions of the per-pair readout."""
+    dense_hidden: int = 48
+    """Hidden channels of the per-pair readout's 1×1 head."""
+    query_from_pairs: bool = True
+    """With ``pairs``: the exists stream answers with the pair memory's presence logit and the
+    locate stream with its position, instead of heads of their own on s_i."""
+    q_memory: bool = True
+    """With ``pairs``: the Q head also reads the pair memory (its features and position per
+    pair), so it can tell which objects are still uncertain and where they are."""
+    q_detach: bool = True
+    """Stop the Q loss's gradient at the Q head's inputs, so that it does not train the shared
+    CNN-LSTM (whose features the stream losses shape)."""
+    dueling: bool = True
+    """Q = V + A − mean(A): a state value and per-action advantages (Wang et al., 2016)."""
 
+
+PAPER_DESIGN = {
+    "enumerate_head": "decoder",
+    "geometry_input": False,
+    "query_from_pairs": False,
+    "q_memory": False,
+    "q_detach": False,
+    "dueling": False,
+}
+"""The fields that make a preset the paper's design rather than ours (paper §III-B, C)."""
 
 PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(
@@ -69,13 +126,17 @@ PRESETS: dict[str, ModelConfig] = {
         embedding=2048,
         head_hidden=512,
         decoder_hidden=512,
+        dense_channels=64,
+        dense_hidden=96,
+        **PAPER_DESIGN,  # type: ignore[arg-type]
     ),
     "small": ModelConfig(),
+    "small-paper": ModelConfig(**PAPER_DESIGN),  # type: ignore[arg-type]
 }
 
 
 def model_config(preset: str, **overrides: Any) -> ModelConfig:
-    """The preset ``paper`` or ``small`` with the non-``None`` ``overrides`` applied."""
+    """The preset (``paper``, ``small`` or ``small-paper``) with the non-``None`` ``overrides`` applied."""
     if preset not in PRESETS:
         raise ValueError(f"unknown model preset {preset!r}; choose one of {sorted(PRESETS)}")
     known = {f.name for f in fields(ModelConfig)}
@@ -87,7 +148,13 @@ def model_config(preset: str, **overrides: Any) -> ModelConfig:
         given["cnn_channels"] = tuple(given["cnn_channels"])
     if "resolution" in given:
         given["resolution"] = tuple(given["resolution"])
-    return replace(PRESETS[preset], **given)
+    for key in ("point_mean", "point_std"):
+        if key in given:
+            given[key] = tuple(given[key])
+    config = replace(PRESETS[preset], **given)
+    if config.enumerate_head not in ENUMERATE_HEADS:
+        raise ValueError(f"unknown enumerate head {config.enumerate_head!r}; choose one of {ENUMERATE_HEADS}")
+    return config
 
 
 def config_to_dict(config: ModelConfig) -> dict[str, Any]:
@@ -99,7 +166,7 @@ def config_from_dict(data: dict[str, Any]) -> ModelConfig:
     """Inverse of :func:`config_to_dict`."""
     data = dict(data)
     data["resolution"] = tuple(data["resolution"])
-    for key in ("cnn_channels", "input_mean", "input_std"):
+    for key in ("cnn_channels", "input_mean", "input_std", "point_mean", "point_std"):
         if key in data:
             data[key] = tuple(data[key])
     return ModelConfig(**data)
@@ -126,16 +193,81 @@ class HeadOutputs(NamedTuple):
     """[B, 2] queried object's image position as a fraction of (width, height), minus 0.5."""
     screen_visible: torch.Tensor
     """[B] logit that the queried object is visible in the current image."""
-    enum_shape: torch.Tensor
-    """[B, M, S] per decoder step shape logits."""
-    enum_colour: torch.Tensor
-    """[B, M, C] per decoder step colour logits."""
-    enum_position: torch.Tensor
-    """[B, M, 3] per decoder step position, camera-base frame, metres."""
-    enum_continue: torch.Tensor
-    """[B, M] per decoder step logit that step k emits an object."""
+    enum_shape: torch.Tensor | None = None
+    """Decoder: [B, M, S] per decoder step shape logits."""
+    enum_colour: torch.Tensor | None = None
+    """Decoder: [B, M, C] per decoder step colour logits."""
+    enum_position: torch.Tensor | None = None
+    """Decoder: [B, M, 3] per decoder step position, camera-base frame, metres."""
+    enum_continue: torch.Tensor | None = None
+    """Decoder: [B, M] per decoder step logit that step k emits an object."""
+    pair_presence: torch.Tensor | None = None
+    """Pairs: [B, S·C] logit that each pair is in the scene."""
+    pair_position: torch.Tensor | None = None
+    """Pairs: [B, S·C, 3] each pair's position, camera-base frame, metres."""
+
+
+class FrameInput(NamedTuple):
+    """One frame of a batch as the model takes it (``envs.frame_input``)."""
+
+    image: torch.Tensor
+    """[B, 4, H, W]: rgb / 255 and depth / ``depth_scale_m``."""
+    points: torch.Tensor | None = None
+    """[B, 3, H, W] surface point of each pixel, camera-base frame, metres (``geometry_input``)."""
+    motion: Motion | None = None
+    """The camera-base transform from the previous frame to this one (None on the first)."""
+    lookahead: Lookahead | None = None
+    """Odometry of the moves the agent could make next (``q_memory``)."""
+
+
+def cat_frames(frames: list[FrameInput]) -> FrameInput:
+    """Several frames' inputs as one batch (rows of ``frames[0]`` first)."""
+    points = [f.points for f in frames if f.points is not None]
+    motions = [f.motion for f in frames if f.motion is not None]
+    lookaheads = [f.lookahead for f in frames if f.lookahead is not None]
+    return FrameInput(
+        torch.cat([f.image for f in frames]),
+        torch.cat(points) if len(points) == len(frames) else None,
+        Motion(torch.cat([m.rotation for m in motions]), torch.cat([m.translation for m in motions]))
+        if len(motions) == len(frames)
+        else None,
+        Lookahead(
+            torch.cat([x.visits for x in lookaheads]),
+            torch.cat([x.next_visits for x in lookaheads]),
+            Motion(*(torch.cat([x.motion[k] for x in lookaheads]) for k in range(2))),
+        )
+        if len(lookaheads) == len(frames)
+        else None,
+    )
+
+
+class ModelState(NamedTuple):
+    """What the model carries from one frame of an episode to the next."""
+
+    lstm: tuple[torch.Tensor, torch.Tensor]
+    pairs: PairState | None = None
+
+    def repeat(self, n: int) -> ModelState:
+        """The state of every env, ``n`` times over (rows of copy 0 first), to step several
+        candidate frames of each env at once."""
+
+        def rows(x: torch.Tensor) -> torch.Tensor:
+            return x.repeat((n,) + (1,) * (x.dim() - 1))
+
+        h, c = self.lstm
+        pairs = None if self.pairs is None else PairState(*(rows(x) for x in self.pairs))
+        return ModelState((rows(h), rows(c)), pairs)
+
+
+class StepOutput(NamedTuple):
+    """What one frame gives: the embedding, Q values, and (pairs) the memory and dense map."""
+
+    embedding: torch.Tensor
+    """[B, E] s_i."""
     q: torch.Tensor
-    """[B, A] Q value of each action."""
+    """[B, A]."""
+    pairs: PairState | None = None
+    dense: DenseOutput | None = None
 
 
 class Queries(NamedTuple):
@@ -146,9 +278,6 @@ class Queries(NamedTuple):
     on_top: torch.Tensor
     below_shape: torch.Tensor
     screen: torch.Tensor
-
-
-LstmState = tuple[torch.Tensor, torch.Tensor]
 
 
 def _mlp(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
@@ -235,42 +364,123 @@ class EnumerateDecoder(nn.Module):
 
 
 class FrameEncoder(nn.Module):
-    """The 5-layer CNN: stride-2 3×3 convolutions with LeakyReLU on the normalised RGB-D frame,
-    flattened, plus (``pooled_features``) the global channel maxima of the last three layers."""
+    """The 5-layer CNN: stride-2 3×3 convolutions with LeakyReLU on the normalised RGB-D frame
+    (plus, with ``geometry_input``, its point map), flattened, plus (``pooled_features``) the
+    global channel maxima of the last three layers. Also returns the stride-4 map of the
+    second layer, which the per-pair readout reads."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.register_buffer("mean", torch.tensor(config.input_mean).view(1, 4, 1, 1))
         self.register_buffer("std", torch.tensor(config.input_std).view(1, 4, 1, 1))
+        self.register_buffer("point_mean", torch.tensor(config.point_mean).view(1, 3, 1, 1))
+        self.register_buffer("point_std", torch.tensor(config.point_std).view(1, 3, 1, 1))
         self.pooled = config.pooled_features
-        convs, in_channels = [], 4
+        self.geometry = config.geometry_input
+        convs, in_channels = [], 4 + (3 if config.geometry_input else 0)
         for out_channels in config.cnn_channels:
             convs.append(nn.Conv2d(in_channels, out_channels, 3, stride=2, padding=1))
             in_channels = out_channels
         self.convs = nn.ModuleList(convs)
 
-    def forward(self, frame: torch.Tensor) -> torch.Tensor:
-        """[B, 4, H, W] → [B, features]."""
-        x = (frame - self.mean) / self.std
-        pooled = []
+    def forward(self, frame: FrameInput) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """→ (features [B, F], stride-4 map [B, cnn_channels[1], H/4, W/4], the normalised
+        input [B, 4 or 7, H, W])."""
+        x = (frame.image - self.mean) / self.std
+        if self.geometry:
+            if frame.points is None:
+                raise ValueError("this model takes the point map (geometry_input): build frames with envs.frame_input")
+            x = torch.cat([x, (frame.points - self.point_mean) / self.point_std], dim=1)
+        pooled, stride4, normalised = [], x, x
         for i, conv in enumerate(self.convs):
             x = nn.functional.leaky_relu(conv(x), 0.1)
+            if i == 1:
+                stride4 = x
             if self.pooled and i >= len(self.convs) - 3:
                 pooled.append(x.amax(dim=(2, 3)))
-        return torch.cat([x.flatten(1), *pooled], dim=1)
+        return torch.cat([x.flatten(1), *pooled], dim=1), stride4, normalised
+
+
+class QHead(nn.Module):
+    """The Q values of the actions.
+
+    Plain (the paper's): an MLP of s_i with one output per action. With ``q_memory`` (and the
+    per-pair readout) it is action-conditioned: for each action a, every pair's memory
+    features and its position as it would be after the move (the action's ego-motion) go
+    through one shared MLP and are summed over pairs (a set encoding, the same for any order
+    of pairs); with s_i and how often the view that a leads to and its neighbours were seen
+    already, an MLP scores a. The state value V reads the same encoding of the current frame.
+    ``dueling``: Q = V + A − mean(A); else Q = V + A.
+    """
+
+    SET_WIDTH = 32
+
+    def __init__(self, config: ModelConfig, total_views: int) -> None:
+        super().__init__()
+        self.memory = config.q_memory and config.enumerate_head == "pairs"
+        self.detach = config.q_detach
+        self.dueling = config.dueling
+        e, hh = config.embedding, config.head_hidden
+        if self.memory:
+            w = self.SET_WIDTH
+            self.pair_encoder = nn.Sequential(
+                nn.Linear(MEMORY_FEATURES + 3, w), nn.LeakyReLU(0.1), nn.Linear(w, w), nn.LeakyReLU(0.1)
+            )
+            self.value = _mlp(e + w + total_views, hh, 1)
+            self.advantage = _mlp(e + w + total_views, hh, 1)
+        elif self.dueling:
+            self.value = _mlp(e, hh, 1)
+            self.advantage = _mlp(e, hh, config.n_actions)
+        else:
+            self.q = _mlp(e, hh, config.n_actions)
+
+    def forward(self, s: torch.Tensor, pairs: PairState | None, lookahead: Lookahead | None) -> torch.Tensor:
+        """[B, E] (+ memory and lookahead) → [B, A]."""
+        if not self.memory:
+            x = s.detach() if self.detach else s
+            if not self.dueling:
+                return self.q(x)
+            advantage = self.advantage(x)
+            return self.value(x) + advantage - advantage.mean(dim=1, keepdim=True)
+        if pairs is None or lookahead is None:
+            raise ValueError("this Q head reads the pair memory and the lookahead (q_memory): build frames with them")
+        features = pairs.features()
+        position = pairs.position
+        if self.detach:
+            s, features, position = s.detach(), features.detach(), position.detach()
+        now = self.pair_encoder(torch.cat([features, position], dim=2)).sum(dim=1)  # [B, W]
+        value = self.value(torch.cat([s, now, torch.log1p(lookahead.visits)], dim=1))  # [B, 1]
+        rotation, translation = lookahead.motion
+        moved = torch.einsum("baij,bpj->bapi", rotation, position) + translation[:, :, None, :]  # [B, A, P, 3]
+        n_actions = moved.shape[1]
+        per_pair = torch.cat([features[:, None].expand(-1, n_actions, -1, -1), moved], dim=3)
+        after = self.pair_encoder(per_pair).sum(dim=2)  # [B, A, W]
+        context = s[:, None].expand(-1, n_actions, -1)
+        advantage = self.advantage(torch.cat([context, after, torch.log1p(lookahead.next_visits)], dim=2)).squeeze(2)
+        if self.dueling:
+            advantage = advantage - advantage.mean(dim=1, keepdim=True)
+        return value + advantage
 
 
 class SceneModel(nn.Module):
-    """5-layer CNN → 1 LSTM layer → BN, 4 FC layers, BN → s_i → seven stream heads and Q."""
+    """5-layer CNN → 1 LSTM layer → BN, 4 FC layers, BN → s_i → seven stream heads and Q.
+
+    With ``enumerate_head = "pairs"`` the CNN's stride-4 map also feeds the per-pair readout
+    and its memory (``perception.py``), which the enumerate stream (and, with
+    ``query_from_pairs``, exists and locate) answer from."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
+        total_views = config.n_views * max(1, config.n_rings)
+        if config.enumerate_head not in ENUMERATE_HEADS:
+            raise ValueError(f"unknown enumerate head {config.enumerate_head!r}; choose one of {ENUMERATE_HEADS}")
         self.config = config
         width, height = config.resolution
         self.cnn = FrameEncoder(config)
         with torch.no_grad():
-            cnn_features = self.cnn(torch.zeros(1, 4, height, width)).shape[1]
-        self.lstm = nn.LSTMCell(cnn_features, config.lstm_hidden)
+            probe = FrameInput(torch.zeros(1, 4, height, width), torch.zeros(1, 3, height, width))
+            cnn_features, stride4, normalised = self.cnn(probe)
+        self.lstm = nn.LSTMCell(cnn_features.shape[1], config.lstm_hidden)
         fc: list[nn.Module] = [nn.BatchNorm1d(config.lstm_hidden)]
         dims = [config.lstm_hidden, config.fc_width, config.fc_width, config.fc_width, config.embedding]
         for d_in, d_out in itertools.pairwise(dims):
@@ -279,42 +489,73 @@ class SceneModel(nn.Module):
         self.embed = nn.Sequential(*fc)
 
         e, hh, m = config.embedding, config.head_hidden, config.max_objects
+        self.pairs = config.enumerate_head == "pairs"
         self.count_head = _mlp(e, hh, m + 1)
-        self.exists_head = PairScoreHead(e, hh)
-        self.locate_head = QueryHead(e, hh, 3)
         self.on_top_head = QueryHead(e, hh, ON_TOP_CLASSES)
         self.below_shape_head = QueryHead(e, hh, BELOW_SHAPE_CLASSES)
         self.screen_head = QueryHead(e, hh, 3)
-        self.enumerate_head = EnumerateDecoder(e, config.decoder_hidden, m)
-        self.q_head = _mlp(e, hh, config.n_actions)
+        if self.pairs:
+            self.readout = PairReadout(
+                stride4.shape[1], config.dense_channels, config.dense_hidden, normalised.shape[1]
+            )
+            self.memory = PairMemory(e)
+        else:
+            self.enumerate_head = EnumerateDecoder(e, config.decoder_hidden, m)
+        self.query_from_pairs = self.pairs and config.query_from_pairs
+        if not self.query_from_pairs:
+            self.exists_head = PairScoreHead(e, hh)
+            self.locate_head = QueryHead(e, hh, 3)
+        self.q_head = QHead(config, total_views)
 
-    def step(self, frame: torch.Tensor, state: LstmState | None) -> tuple[torch.Tensor, LstmState]:
-        """One frame [B, 4, H, W] (``envs.frame_tensor``) → embedding s_i [B, E] and the next LSTM state."""
-        features = self.cnn(frame)
-        h, c = self.lstm(features, state)
-        return self.embed(h), (h, c)
+    def step(self, frame: FrameInput, state: ModelState | None) -> tuple[StepOutput, ModelState]:
+        """One frame (``envs.frame_input``) → its :class:`StepOutput` and the next state."""
+        features, stride4, normalised = self.cnn(frame)
+        h, c = self.lstm(features, None if state is None else state.lstm)
+        s = self.embed(h)
+        pairs, dense = None, None
+        if self.pairs:
+            if frame.points is None:
+                raise ValueError("the per-pair readout needs the point map: build frames with envs.frame_input")
+            dense, seen = self.readout(stride4, cell_points(normalised), cell_points(frame.points))
+            pairs = PairMemory.update(None if state is None else state.pairs, seen, frame.motion)
+        q = self.q_head(s, pairs, frame.lookahead)
+        return StepOutput(s, q, pairs, dense), ModelState((h, c), pairs)
 
-    def heads(self, s: torch.Tensor, queries: Queries) -> HeadOutputs:
-        """Every head's output from scene embeddings ``s`` [N, E] and their queries (each [N, 2])."""
-
+    def heads(self, s: torch.Tensor, queries: Queries, pairs: PairState | None = None) -> HeadOutputs:
+        """Every head's output from scene embeddings ``s`` [N, E], their queries (each [N, 2])
+        and, with the per-pair readout, the pair memory of the same N frames."""
+        if self.pairs and pairs is None:
+            raise ValueError("this model's enumerate stream reads the pair memory: pass `pairs`")
         screen = self.screen_head(s, queries.screen)
-        enum = self.enumerate_head(s)
-        exists_pairs = self.exists_head.all_pairs(s)
+        extra: dict[str, torch.Tensor] = {}
+        if self.pairs:
+            assert pairs is not None
+            extra["pair_presence"] = self.memory.presence_logits(pairs, s)
+            extra["pair_position"] = pairs.position
+        else:
+            enum = self.enumerate_head(s)
+            extra["enum_shape"] = enum[..., :NUM_SHAPES]
+            extra["enum_colour"] = enum[..., NUM_SHAPES : NUM_SHAPES + NUM_COLOURS]
+            extra["enum_position"] = enum[..., NUM_SHAPES + NUM_COLOURS : NUM_SHAPES + NUM_COLOURS + 3]
+            extra["enum_continue"] = enum[..., -1]
+        if self.query_from_pairs:
+            exists_pairs = extra["pair_presence"]
+            index = queries.locate[:, 0].clamp(min=0) * NUM_COLOURS + queries.locate[:, 1].clamp(min=0)
+            locate = extra["pair_position"][torch.arange(s.shape[0], device=s.device), index]
+        else:
+            exists_pairs = self.exists_head.all_pairs(s)
+            locate = self.locate_head(s, queries.locate)
         return HeadOutputs(
             embedding=s,
             count_logits=self.count_head(s),
             exists=queried_pair(exists_pairs, queries.exists),
             exists_pairs=exists_pairs,
-            locate=self.locate_head(s, queries.locate),
+            locate=locate,
             on_top=self.on_top_head(s, queries.on_top),
             below_shape=self.below_shape_head(s, queries.below_shape),
             screen_uv=screen[:, :2],
             screen_visible=screen[:, 2],
-            enum_shape=enum[..., :NUM_SHAPES],
-            enum_colour=enum[..., NUM_SHAPES : NUM_SHAPES + NUM_COLOURS],
-            enum_position=enum[..., NUM_SHAPES + NUM_COLOURS : NUM_SHAPES + NUM_COLOURS + 3],
-            enum_continue=enum[..., -1],
-            q=self.q_head(s),
+            **extra,
         )
 
     def use_batch_statistics(self) -> None:
@@ -331,13 +572,8 @@ class SceneModel(nn.Module):
                 module.train()
                 module.momentum = 0.0
 
-    def forward(
-        self, frame: torch.Tensor, state: LstmState | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor, LstmState]:
-        """One frame → (s_i [B, E], Q values [B, A], next LSTM state): what acting needs.
-
-        The stream heads, which only the losses need, run once per episode on every frame's
-        s_i together (:meth:`heads`); this is the call DistributedDataParallel wraps.
-        """
-        s, state = self.step(frame, state)
-        return s, self.q_head(s), state
+    def forward(self, frame: FrameInput, state: ModelState | None = None) -> tuple[StepOutput, ModelState]:
+        """:meth:`step`: what acting needs (the call DistributedDataParallel wraps). The stream
+        heads, which only the losses need, run once per episode on every frame's s_i together
+        (:meth:`heads`)."""
+        return self.step(frame, state)

@@ -21,7 +21,7 @@ import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -33,12 +33,16 @@ from tqdm import tqdm
 import circumspect as cs
 from circumspect_train import checkpoint, rl, streams
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import frame_tensor, make_env, scene_seed
-from circumspect_train.model import ModelConfig, SceneModel, model_config
+from circumspect_train.envs import frame_input, make_env, pick_device, rig_for, scene_seed, visit
+from circumspect_train.geometry import Rig
+from circumspect_train.model import ModelConfig, ModelState, SceneModel, cat_frames, model_config
+from circumspect_train.perception import DenseOutput, PairState, cat_states
 
 # Logged metrics that measure time, not learning: they differ between any two runs, so
 # determinism checks (scripts/kill_resume.py) leave them out.
-TIMING_METRICS = frozenset({"charts/episodes_per_s", "charts/env_time_share", "charts/env_busy_share"})
+TIMING_METRICS = frozenset(
+    {"charts/episodes_per_s", "charts/env_time_share", "charts/env_busy_share", "charts/peek_share"}
+)
 
 
 @dataclass
@@ -97,18 +101,49 @@ class Args:
     """Override: hidden width of the stream and Q heads."""
     decoder_hidden: int | None = None
     """Override: hidden units of the enumerate decoder LSTM."""
-    lr: float = 5e-4
+    enumerate_head: str | None = None
+    """Override: ``pairs`` (per-pair readout with a memory across frames) or ``decoder`` (the
+    paper's LSTM decoder with Hungarian matching)."""
+    geometry_input: bool | None = None
+    """Override: the point map (from depth) as three more CNN input channels."""
+    query_from_pairs: bool | None = None
+    """Override: exists and locate answer from the pair memory."""
+    q_memory: bool | None = None
+    """Override: the Q head also reads the pair memory."""
+    q_detach: bool | None = None
+    """Override: the Q loss does not train the shared CNN-LSTM."""
+    dueling: bool | None = None
+    """Override: dueling Q head (V + A − mean A)."""
+    lr: float = 1e-3
     """Adam learning rate."""
-    max_grad_norm: float = 5.0
+    readout_lr: float = 3e-3
+    """Adam learning rate of the per-pair readout's own layers (its dense head learns from
+    per-cell targets and takes a larger step than the recurrent trunk)."""
+    q_lr: float = 1e-3
+    """Adam learning rate of the Q head."""
+    max_grad_norm: float = 20.0
     """Gradient norm clip."""
     gamma: float = 0.9
-    """Discount of the Monte-Carlo returns."""
+    """Discount of the Monte-Carlo returns (``q_target`` mc and advantage)."""
+    q_target: str = "peek"
+    """What Q(s_i, u) is regressed on (rl.py): ``mc``, the paper's Monte-Carlo return G_i of the
+    taken action; ``advantage``, G_i minus the batch's mean G_i at frame i; ``peek``, for every
+    action at ``peek_frames`` frames of each episode, how much lower than the mean over actions
+    its next δ is (the env's ``peek``, counterfactual and one-step)."""
+    peek_frames: int = 2
+    """With ``q_target=peek``: frames per episode (drawn at random) whose every action is peeked."""
     q_coef: float = 1.0
     """Weight of the Q loss next to the supervised loss."""
-    exists_weight: float = 25.0
+    exists_weight: float | None = None
     """Weight of the ``exists`` stream in the supervised loss; the others weigh 1. (δ, whose
-    drops are the rewards, stays the plain sum.) At 1 its gradient is drowned by the larger
-    losses and the small model did not learn it in minutes (docs/benchmarks.md, "Training")."""
+    drops are the rewards, stays the plain sum.) Default: 25 where exists has a head of its own
+    (at 1 its gradient was drowned by the larger losses and the small model did not learn it
+    in minutes), 1 where it reads the pair memory (``query_from_pairs``)."""
+    dense_weight: float = 1.0
+    """Weight of the per-pair readout's dense per-cell loss (``streams.dense_loss``; not part of δ)."""
+    screen_uv_visible_only: bool = False
+    """Count the screen stream's uv error only where the queried object is visible (the earlier
+    definition, under which hiding the object lowers δ)."""
     eps_start: float = 1.0
     """ε_0 of the ε-greedy schedule."""
     eps_decay: float = 0.9999
@@ -147,27 +182,60 @@ def run_name(args: Args) -> str:
     return args.run_name or f"{args.exp_name}__{args.setup}__s{args.seed}"
 
 
-def model_config_from_args(args: Args, n_actions: int) -> ModelConfig:
+def model_config_from_args(args: Args, n_actions: int, n_views: int = 36, n_rings: int = 1) -> ModelConfig:
     """The preset with every given size flag applied, fitted to the env."""
     return model_config(
         args.preset,
         resolution=(args.resolution, args.resolution),
         max_objects=args.max_objects,
         n_actions=n_actions,
+        n_views=n_views,
+        n_rings=n_rings,
         cnn_channels=args.cnn_channels,
         lstm_hidden=args.lstm_hidden,
         fc_width=args.fc_width,
         embedding=args.embedding,
         head_hidden=args.head_hidden,
         decoder_hidden=args.decoder_hidden,
+        enumerate_head=args.enumerate_head,
+        geometry_input=args.geometry_input,
+        query_from_pairs=args.query_from_pairs,
+        q_memory=args.q_memory,
+        q_detach=args.q_detach,
+        dueling=args.dueling,
     )
 
 
-def pick_device(name: str, local_rank: int) -> torch.device:
-    """``auto`` → CUDA (this rank's GPU) if available, else CPU."""
-    if name == "auto":
-        name = f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu"
-    return torch.device(name)
+def q_target_correlation(episode: Episode) -> float:
+    """How well the Q head ranks the peeked actions: the correlation of its advantages (Q minus
+    the mean over actions) with their targets, over the peeked states (0 without peeks)."""
+    if episode.peek_q is None or episode.peek_targets is None:
+        return 0.0
+    q = episode.peek_q.detach()
+    a = (q - q.mean(dim=1, keepdim=True)).flatten()
+    t = episode.peek_targets.flatten()
+    denominator = float(a.std() * t.std())
+    return float(((a - a.mean()) * (t - t.mean())).mean()) / denominator if denominator > 0 else 0.0
+
+
+def parameter_groups(model: SceneModel, args: Args) -> list[dict[str, Any]]:
+    """Adam parameter groups: the per-pair readout at ``readout_lr``, the Q head at ``q_lr``,
+    everything else at ``lr``."""
+    named = list(model.named_parameters())
+    readout = [p for name, p in named if name.startswith("readout.")]
+    q_head = [p for name, p in named if name.startswith("q_head.")]
+    rest = [p for name, p in named if not name.startswith(("readout.", "q_head."))]
+    groups: list[dict[str, Any]] = [{"params": rest, "lr": args.lr}, {"params": q_head, "lr": args.q_lr}]
+    if readout:
+        groups.append({"params": readout, "lr": args.readout_lr})
+    return groups
+
+
+def exists_weight(args: Args, config: ModelConfig) -> float:
+    """The exists stream's weight in the supervised loss (``Args.exists_weight``)."""
+    if args.exists_weight is not None:
+        return args.exists_weight
+    return 1.0 if config.enumerate_head == "pairs" and config.query_from_pairs else 25.0
 
 
 def init_distributed() -> Rank:
@@ -215,6 +283,56 @@ def timed_step(env: cs.BatchEnv, actions: np.ndarray) -> tuple[tuple[Any, Any], 
     return result, time.perf_counter() - t0
 
 
+class Episode(NamedTuple):
+    """What one training episode over all env groups gives the losses."""
+
+    per_stream: dict[str, torch.Tensor]
+    """Each stream's losses [T, B] (with graph)."""
+    deltas: torch.Tensor
+    """δ [T, B] (with graph)."""
+    q_taken: torch.Tensor
+    """Q of the taken actions [B, T−1]."""
+    dense: torch.Tensor | None
+    """The per-pair readout's dense loss [T, B], None without the readout."""
+    metrics: dict[str, np.ndarray]
+    """Stream metrics of the last frame, [B] each."""
+    peek_q: torch.Tensor | None
+    """Q of every action at the peeked frames [N, A] (``q_target=peek``), else None."""
+    peek_targets: torch.Tensor | None
+    """Their targets [N, A]: mean over actions of the next δ minus the action's next δ."""
+
+
+def peek_advantages(
+    model: SceneModel,
+    env: cs.BatchEnv,
+    state: ModelState,
+    views: torch.Tensor | None,
+    visited: torch.Tensor | None,
+    rig: Rig | None,
+    device: torch.device,
+    screen_uv_visible_only: bool,
+) -> torch.Tensor:
+    """For every action, how much lower than the mean over actions the next frame's δ is
+    (no gradient): ``env.peek`` shows each action's next view, and the model, from its current
+    ``state``, answers on it. Returns [B, A]."""
+    config = model.config
+    actions = np.arange(env.n_actions)
+    peeks = [env.peek(np.full(env.num_envs, a, dtype=np.int64)) for a in actions]
+    with torch.no_grad():
+        # All actions in one forward pass of A·B rows (action-major): batchnorm then
+        # normalises over every action's next frame together, the same for all of them.
+        frames = [
+            frame_input(obs, labels, views, rig, config.depth_scale_m, device, visit(visited, labels, rig))
+            for obs, labels in peeks
+        ]
+        out, _ = model.step(cat_frames(frames), state.repeat(env.n_actions))
+        lab = streams.cat_labels([streams.frame_labels(labels, config.resolution, device) for _, labels in peeks])
+        heads = model.heads(out.embedding, lab.queries, out.pairs)
+        next_delta = streams.delta(streams.stream_losses(heads, lab, screen_uv_visible_only))
+    stacked = next_delta.view(env.n_actions, env.num_envs).T  # [B, A]
+    return stacked.mean(dim=1, keepdim=True) - stacked
+
+
 def run_episode(
     net: torch.nn.Module,
     model: SceneModel,
@@ -225,7 +343,10 @@ def run_episode(
     device: torch.device,
     timer: dict[str, float],
     pool: ThreadPoolExecutor | None = None,
-) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, dict[str, np.ndarray]]:
+    rig: Rig | None = None,
+    peek_at: frozenset[int] = frozenset(),
+    screen_uv_visible_only: bool = False,
+) -> Episode:
     """One ε-greedy episode of T frames over the env groups ``envs``, keeping the graph for
     backpropagation through time.
 
@@ -234,22 +355,28 @@ def run_episode(
     overlaps model compute (the env releases the GIL). Results do not depend on thread
     timing: every group's actions are drawn in the same order either way. ``timer["env"]``
     gains the time the model waited for envs, ``timer["env_busy"]`` the envs' own wall time.
+    At the frames in ``peek_at`` every action of every env is also peeked
+    (:func:`peek_advantages`), before the action is drawn.
 
-    Acting needs only s_i and Q per frame; the stream heads then run once on all T·B
-    embeddings. Returns each stream's losses [T, B], δ [T, B] (with graph), the Q values of
-    the taken actions [B, T−1], and the stream metrics of the last frame ([B] each). Env b
-    of group g is row g·(B / groups) + b.
+    Acting needs only s_i, the pair memory and Q per frame; the stream heads then run once on
+    all T·B frames. Env b of group g is row g·(B / groups) + b.
     """
     config = model.config
     steps = envs[0].steps
     current = list(obs_labels)
     pending: list[Future[tuple[tuple[Any, Any], float]] | None] = [None] * len(envs)
-    states: list[Any] = [None] * len(envs)
+    states: list[ModelState | None] = [None] * len(envs)
+    previous_views: list[torch.Tensor | None] = [None] * len(envs)
+    visited: list[torch.Tensor | None] = [None] * len(envs)
     embeddings: list[torch.Tensor] = []
     frame_labels: list[streams.FrameLabels] = []
+    pair_states: list[PairState] = []
+    dense_outputs: list[DenseOutput] = []
     q_taken: list[torch.Tensor] = []
+    peek_q: list[torch.Tensor] = []
+    peek_targets: list[torch.Tensor] = []
     for i in range(steps):
-        group_s, group_labels, group_q = [], [], []
+        group_s, group_labels, group_q, group_pairs, group_dense = [], [], [], [], []
         for g, env in enumerate(envs):
             future = pending[g]
             if future is not None:
@@ -258,13 +385,33 @@ def run_episode(
                 timer["env"] += time.perf_counter() - t0
                 timer["env_busy"] += busy
             obs, labels = current[g]
-            group_labels.append(streams.frame_labels(labels, config.resolution, device))
-            s, q, states[g] = net(frame_tensor(obs, config.depth_scale_m, device), states[g])
-            group_s.append(s)
+            mask = obs["mask"] if model.pairs else None
+            group_labels.append(streams.frame_labels(labels, config.resolution, device, mask))
+            visited[g] = visit(visited[g], labels, rig)
+            frame = frame_input(obs, labels, previous_views[g], rig, config.depth_scale_m, device, visited[g])
+            if rig is not None:
+                previous_views[g] = torch.as_tensor(np.asarray(labels["view"]), device=device)
+            out, states[g] = net(frame, states[g])
+            group_s.append(out.embedding)
+            if out.pairs is not None:
+                group_pairs.append(out.pairs)
+            if out.dense is not None:
+                group_dense.append(out.dense)
             if i == steps - 1:
                 continue
-            actions = rl.epsilon_greedy(q, eps, action_rng)
-            group_q.append(q.gather(1, actions.to(device)[:, None]).squeeze(1))
+            if i in peek_at:
+                t0 = time.perf_counter()
+                state = states[g]
+                assert state is not None
+                peek_targets.append(
+                    peek_advantages(
+                        model, env, state, previous_views[g], visited[g], rig, device, screen_uv_visible_only
+                    )
+                )
+                peek_q.append(out.q)
+                timer["peek"] += time.perf_counter() - t0
+            actions = rl.epsilon_greedy(out.q, eps, action_rng)
+            group_q.append(out.q.gather(1, actions.to(device)[:, None]).squeeze(1))
             if pool is not None:
                 pending[g] = pool.submit(timed_step, env, actions.numpy())
             else:
@@ -273,15 +420,33 @@ def run_episode(
                 timer["env_busy"] += busy
         embeddings.append(torch.cat(group_s))
         frame_labels.append(streams.cat_labels(group_labels))
+        if group_pairs:
+            pair_states.append(cat_states(group_pairs))
+        if group_dense:
+            dense_outputs.append(DenseOutput(*(torch.cat([d[k] for d in group_dense]) for k in range(3))))
         if group_q:
             q_taken.append(torch.cat(group_q))
     batch = embeddings[0].shape[0]
     lab = streams.cat_labels(frame_labels)
-    out = model.heads(torch.cat(embeddings), lab.queries)
-    per_stream = {name: value.view(steps, batch) for name, value in streams.stream_losses(out, lab).items()}
+    pairs = cat_states(pair_states) if pair_states else None
+    out = model.heads(torch.cat(embeddings), lab.queries, pairs)
+    losses = streams.stream_losses(out, lab, screen_uv_visible_only)
+    per_stream = {name: value.view(steps, batch) for name, value in losses.items()}
     deltas = torch.stack(list(per_stream.values())).sum(dim=0)
+    dense = None
+    if dense_outputs:
+        all_dense = DenseOutput(*(torch.cat([d[k] for d in dense_outputs]) for k in range(3)))
+        dense = streams.dense_loss(all_dense, lab).view(steps, batch)
     metrics = {k: v.reshape(steps, batch)[-1] for k, v in streams.stream_metrics(out, lab, config.resolution).items()}
-    return per_stream, deltas, torch.stack(q_taken, dim=1), metrics
+    return Episode(
+        per_stream,
+        deltas,
+        torch.stack(q_taken, dim=1),
+        dense,
+        metrics,
+        torch.cat(peek_q) if peek_q else None,
+        torch.cat(peek_targets) if peek_targets else None,
+    )
 
 
 def train(args: Args) -> Path:
@@ -335,9 +500,17 @@ def train(args: Args) -> Path:
         # gets its own scenes, and with one group this is the rank's seed as before.
         return scene_seed(args.seed, update, ranks.rank * groups + group, ranks.world_size * groups)
 
-    config = model_config_from_args(args, envs[0].n_actions)
+    if args.q_target not in rl.Q_TARGETS:
+        raise ValueError(f"unknown q_target {args.q_target!r}; choose one of {rl.Q_TARGETS}")
+    if args.peek_frames < 0:
+        raise ValueError(f"peek_frames must be >= 0, got {args.peek_frames}")
+    scene_config = envs[0].config
+    n_rings = max(1, len(scene_config.elevations_deg))
+    config = model_config_from_args(args, envs[0].n_actions, scene_config.n_views, n_rings)
     model = SceneModel(config).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
+    rig = rig_for(config, envs[0], device)
+    w_exists = exists_weight(args, config)
+    optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr)
     start_update = 0
     if args.resume:
         payload = checkpoint.load(ckpt_path, map_location=device)
@@ -390,7 +563,7 @@ def train(args: Args) -> Path:
             }
             checkpoint.save(ckpt_path, model, config, optimizer, state)
 
-    timer = {"env": 0.0, "env_busy": 0.0, "total": 0.0}
+    timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0, "total": 0.0}
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="env") if groups > 1 else None
     started = time.perf_counter()
     bar = tqdm(
@@ -407,7 +580,7 @@ def train(args: Args) -> Path:
             break
         model.train()
         t_update = time.perf_counter()
-        env_before, busy_before = timer["env"], timer["env_busy"]
+        env_before, busy_before, peek_before = timer["env"], timer["env_busy"], timer["peek"]
         eps = rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor)
         t0 = time.perf_counter()
         if args.source == "live":
@@ -417,12 +590,28 @@ def train(args: Args) -> Path:
         reset_seconds = time.perf_counter() - t0
         timer["env"] += reset_seconds  # the model waits for resets: they are not overlapped
         timer["env_busy"] += reset_seconds
-        per_stream, deltas, q_taken, last_frame = run_episode(
-            net, model, envs, obs_labels, eps, action_rng, device, timer, pool
-        )
+        peek_at: frozenset[int] = frozenset()
+        if args.q_target == "peek" and args.peek_frames:
+            order = torch.randperm(args.steps - 1, generator=action_rng)[: args.peek_frames]
+            peek_at = frozenset(int(i) for i in order)
+        episode = run_episode(
+            net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
+            args.screen_uv_visible_only,
+        )  # fmt: skip
+        per_stream, deltas, last_frame = episode.per_stream, episode.deltas, episode.metrics
         returns = torch.as_tensor(rl.q_targets(deltas.detach().T.cpu().numpy(), args.gamma), device=device)
-        supervised = deltas.mean() + (args.exists_weight - 1.0) * per_stream["exists"].mean()
-        q_loss = rl.q_loss(q_taken, returns)
+        supervised = deltas.mean() + (w_exists - 1.0) * per_stream["exists"].mean()
+        if episode.dense is not None:
+            supervised = supervised + args.dense_weight * episode.dense.mean()
+        if args.q_target == "peek":
+            if episode.peek_q is None or episode.peek_targets is None:
+                q_loss = deltas.new_zeros(())
+            else:
+                q_loss = rl.q_loss(episode.peek_q, episode.peek_targets)
+        elif args.q_target == "advantage":
+            q_loss = rl.q_loss(episode.q_taken, rl.advantage_targets(returns))
+        else:
+            q_loss = rl.q_loss(episode.q_taken, returns)
         loss = supervised + args.q_coef * q_loss
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -436,6 +625,8 @@ def train(args: Args) -> Path:
 
         if writer is not None:
             scalars = {f"losses/{stream}": values.mean().item() for stream, values in per_stream.items()}
+            if episode.dense is not None:
+                scalars["losses/dense"] = episode.dense.mean().item()
             scalars |= {
                 "losses/supervised": supervised.item(),
                 "losses/q": q_loss.item(),
@@ -445,9 +636,11 @@ def train(args: Args) -> Path:
                 "charts/epsilon": eps,
                 "charts/episodes": done * args.num_envs * ranks.world_size,
                 "charts/return_mean": returns.mean().item(),
+                "charts/q_target_corr": q_target_correlation(episode),
                 "charts/episodes_per_s": args.num_envs * ranks.world_size / dt,
                 "charts/env_time_share": (timer["env"] - env_before) / dt,
                 "charts/env_busy_share": (timer["env_busy"] - busy_before) / dt,
+                "charts/peek_share": (timer["peek"] - peek_before) / dt,
                 "charts/train_count_acc_last_frame": float(last_frame["count_acc"].mean()),
                 "charts/train_exists_acc_last_frame": float(last_frame["exists_acc"].mean()),
                 "charts/train_exists_pairs_acc_last_frame": float(last_frame["exists_pairs_acc"].mean()),
@@ -482,6 +675,7 @@ def train(args: Args) -> Path:
             "episodes_per_s": episodes / timer["total"] if timer["total"] else 0.0,
             "env_time_share": timer["env"] / timer["total"] if timer["total"] else 0.0,
             "env_busy_share": timer["env_busy"] / timer["total"] if timer["total"] else 0.0,
+            "peek_share": timer["peek"] / timer["total"] if timer["total"] else 0.0,
             "env_groups": groups,
             "view_cache_hit_share": view_cache_hit_share(envs),
             "world_size": ranks.world_size,

@@ -1,0 +1,388 @@
+"""Tests of the per-pair readout, its geometry, the Q targets and the evaluation statistics
+(python/train): each against a hand computation or the simulator's own labels."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+TRAIN_SRC = ROOT / "python" / "train"
+if str(TRAIN_SRC) not in sys.path:
+    sys.path.insert(0, str(TRAIN_SRC))
+
+import torch  # noqa: E402
+
+import circumspect as cs  # noqa: E402
+from circumspect_train import evaluate, rl, stats, streams  # noqa: E402
+from circumspect_train.envs import frame_input, make_env, rig_for, visit  # noqa: E402
+from circumspect_train.geometry import Motion, Rig  # noqa: E402
+from circumspect_train.model import (  # noqa: E402
+    NUM_COLOURS,
+    NUM_PAIRS,
+    HeadOutputs,
+    ModelState,
+    SceneModel,
+    model_config,
+)
+from circumspect_train.perception import FramePairs, PairMemory, PairState  # noqa: E402
+from circumspect_train.train import peek_advantages  # noqa: E402
+
+CPU = torch.device("cpu")
+
+
+def small_env(setup: str = "occluder", num_envs: int = 4, **config: object) -> cs.BatchEnv:
+    scene_config = cs.SceneConfig(setup=setup, resolution=(48, 48), **config)  # type: ignore[arg-type]
+    actions = (-5, -2, -1, 0, 1, 2, 5) if not config.get("elevations_deg") else ((1, 0), (0, 1), (-3, -1), (5, 1))
+    return cs.BatchEnv(num_envs, config=scene_config, steps=8, actions=actions, seed=3)
+
+
+# --- geometry ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("rings", [(), (10.0, 35.0)])
+def test_motion_moves_every_object_label_into_the_next_frame(rings: tuple[float, ...]) -> None:
+    env = small_env(elevations_deg=list(rings))
+    rig = Rig(env.config, CPU, env.view_table())
+    rng = np.random.default_rng(0)
+    obs, labels = env.reset(seed=5)
+    for _ in range(env.steps - 1):
+        nxt = env.step(rng.integers(env.n_actions, size=env.num_envs))
+        motion = rig.motion(torch.as_tensor(labels["view"]), torch.as_tensor(nxt[1]["view"]))
+        moved = motion.apply(torch.as_tensor(labels["object_position"]))
+        valid = torch.as_tensor(labels["object_shape"]) >= 0
+        torch.testing.assert_close(moved[valid], torch.as_tensor(nxt[1]["object_position"])[valid], atol=1e-4, rtol=0)
+        obs, labels = nxt
+
+
+def test_config_poses_are_the_scene_s_and_carry_the_labels_into_the_world() -> None:
+    config = cs.SceneConfig(setup="occluder", elevations_deg=[15.0, 40.0])
+    scene = cs.generate_scene(config, seed=2, index=1)
+    assert np.array_equal(config.camera_poses(), scene.camera_poses())
+    assert np.array_equal(config.intrinsics(), scene.intrinsics())
+    world_from_base = np.asarray(config.camera_base_poses(), dtype=np.float64)
+    assert world_from_base.shape == (config.total_views, 4, 4)
+    for view in (0, 7, config.n_views + 3):
+        eye = np.asarray(config.camera_poses()[view])[:3, 3]
+        np.testing.assert_allclose(world_from_base[view][:3, 3], [eye[0], eye[1], 0.0], atol=1e-5)  # ground projection
+        for obj, label in zip(scene.objects, scene.view_labels(view), strict=True):
+            world = world_from_base[view] @ np.array([*label["position_camera_base"], 1.0])
+            np.testing.assert_allclose(world[:3], obj["position_world"], atol=1e-4)
+
+
+def test_point_map_puts_each_object_s_pixels_around_its_centre() -> None:
+    env = small_env(num_envs=8)
+    rig = Rig(env.config, CPU)
+    obs, labels = env.reset(seed=1)
+    points = rig.point_map(torch.as_tensor(obs["depth"]), torch.as_tensor(labels["view"]))
+    mask = np.asarray(obs["mask"])
+    checked = 0
+    for b in range(env.num_envs):
+        for j in range(int(labels["count"][b])):
+            pixels = mask[b] == j + 1
+            if pixels.sum() < 5:
+                continue
+            surface = points[b][:, torch.as_tensor(pixels)].T.numpy()
+            centre = np.asarray(labels["object_position"][b, j])
+            # Surface points of a 0.16 m object lie within its bounding sphere around the centre.
+            assert np.linalg.norm(surface - centre, axis=1).max() < 0.16, (b, j)
+            checked += 1
+    assert checked >= 8
+    assert (points[torch.as_tensor(mask == 0)[:, None].expand(-1, 3, -1, -1)] == 0).all()  # no hit, no point
+
+
+def test_view_table_and_lookahead_agree_with_the_env() -> None:
+    env = small_env()
+    table = env.view_table()
+    assert table.shape == (env.config.total_views, env.n_actions)
+    rig = Rig(env.config, CPU, table)
+    obs, labels = env.reset(seed=2)
+    views = torch.as_tensor(labels["view"])
+    visited = visit(None, labels, rig)
+    for a in range(env.n_actions):
+        _, peeked = env.peek(np.full(env.num_envs, a))
+        assert np.array_equal(table[np.asarray(labels["view"]), a], peeked["view"])
+    obs, labels = env.step(np.full(env.num_envs, env.actions.index(5)))
+    visited = visit(visited, labels, rig)
+    now = torch.as_tensor(labels["view"])
+    ahead = rig.lookahead(visited, now)
+    n = env.config.n_views
+    for b in range(env.num_envs):
+        # relative counts: the current view and the one 5 back were seen once each
+        assert ahead.visits[b, 0] == 1 and ahead.visits[b, n - 5] == 1 and ahead.visits[b].sum() == 2
+        for a, move in enumerate(env.actions):
+            # from the view `move` ahead, the current view sits at offset -move
+            assert ahead.next_visits[b, a, (-move) % n] >= 1
+        assert views[b] != now[b]
+    expected = rig.motion(now[:, None].expand(-1, env.n_actions).flatten(), torch.as_tensor(table)[now].flatten())
+    torch.testing.assert_close(ahead.motion.rotation.flatten(0, 1), expected.rotation)
+    torch.testing.assert_close(ahead.motion.translation.flatten(0, 1), expected.translation)
+
+
+# --- per-pair readout ----------------------------------------------------------------
+
+
+def test_dense_targets_read_the_mask_cell_by_cell() -> None:
+    mask = torch.full((1, 8, 8), 255, dtype=torch.uint8)  # ground everywhere
+    mask[0, 2, 2] = 1  # cell (0, 0) shows object 0
+    mask[0, 6, 2] = 2  # cell (1, 0) shows object 1
+    mask[0, 6, 6] = 254  # the occluder: background
+    shape = torch.tensor([[3, 1, -1]])
+    colour = torch.tensor([[5, 0, -1]])
+    position = torch.tensor([[[0.1, 1.5, 0.08], [-0.2, 1.9, 0.3], [0.0, 0.0, 0.0]]])
+    t = streams.dense_targets(mask, shape, colour, position)
+    assert t["cell_colour"].tolist() == [[[6, 0], [1, 0]]]
+    assert t["cell_shape"].tolist() == [[[3, -100], [1, -100]]]
+    assert t["cell_object"].tolist() == [[[1.0, 0.0], [1.0, 0.0]]]
+    torch.testing.assert_close(t["cell_centre"][0, :, 1, 0], position[0, 1])
+    assert (t["cell_centre"][0, :, 0, 1] == 0).all()
+
+
+def test_pair_memory_moves_and_averages_by_evidence() -> None:
+    pairs = NUM_PAIRS
+    first = FramePairs(torch.full((1, pairs), 0.5), torch.ones(1, pairs), torch.zeros(1, pairs, 3))
+    state = PairMemory.update(None, first, None)
+    assert state.frames.tolist() == [1.0]
+    # The camera moves: every point shifts by +1 m in x in the new frame.
+    motion = Motion(torch.eye(3)[None], torch.tensor([[1.0, 0.0, 0.0]]))
+    second = FramePairs(torch.full((1, pairs), 0.25), torch.full((1, pairs), 2.0), torch.full((1, pairs, 3), 3.0))
+    state = PairMemory.update(state, second, motion)
+    # (0.5 · (1, 0, 0) + 0.25 · (3, 3, 3)) / 0.75
+    torch.testing.assert_close(state.position[0, 0], torch.tensor([5 / 3, 1.0, 1.0]))
+    assert state.weight[0, 0].item() == pytest.approx(0.75)
+    assert state.best[0, 0].item() == pytest.approx(0.5)
+    assert state.cells[0, 0].item() == pytest.approx(3.0)
+    assert state.frames.tolist() == [2.0]
+    with pytest.raises(ValueError, match="motion"):
+        PairMemory.update(state, second, None)
+
+
+Objects = list[list[tuple[int, int, tuple[float, float, float]]]]
+
+
+def pair_outputs(objects: Objects, extra_logit: float = -8.0) -> HeadOutputs:
+    """Head outputs whose per-pair answer is exactly ``objects`` (per env: shape, colour, xyz)."""
+    batch = len(objects)
+    presence = torch.full((batch, NUM_PAIRS), extra_logit)
+    position = torch.zeros(batch, NUM_PAIRS, 3)
+    for b, objs in enumerate(objects):
+        for shape, colour, xyz in objs:
+            presence[b, shape * NUM_COLOURS + colour] = 8.0
+            position[b, shape * NUM_COLOURS + colour] = torch.tensor(xyz)
+    zeros = torch.zeros(batch)
+    return HeadOutputs(
+        embedding=torch.zeros(batch, 4), count_logits=torch.zeros(batch, 7), exists=zeros,
+        exists_pairs=presence, locate=torch.zeros(batch, 3), on_top=torch.zeros(batch, 49),
+        below_shape=torch.zeros(batch, 7), screen_uv=torch.zeros(batch, 2), screen_visible=zeros,
+        pair_presence=presence, pair_position=position,
+    )  # fmt: skip
+
+
+def test_both_enumerate_heads_decode_to_what_success_rate_takes() -> None:
+    objects = [[(0, 1, (0.1, 1.4, 0.08)), (4, 6, (-0.3, 1.9, 0.08))], [(2, 2, (0.0, 1.6, 0.24))], []]
+    truth = [np.array([[s, c, *xyz] for s, c, xyz in objs], dtype=np.float64).reshape(-1, 5) for objs in objects]
+    decoded = streams.enumerated_objects(pair_outputs(objects))
+    for got, want in zip(decoded, truth, strict=True):
+        assert got.shape == want.shape and got.dtype == np.float64
+        np.testing.assert_allclose(got[np.lexsort(got.T[::-1])], want[np.lexsort(want.T[::-1])], atol=1e-6)
+    assert cs.success_rate_batch(decoded, truth, 0.1).tolist() == [1.0, 1.0, 1.0]
+    # The paper's decoder: slots emit while the continue flag is up.
+    big, m = 20.0, 3
+    shape = torch.full((3, m, 6), -big)
+    colour = torch.full((3, m, 8), -big)
+    pos = torch.zeros(3, m, 3)
+    cont = torch.full((3, m), -big)
+    for b, objs in enumerate(objects):
+        for k, (sh, co, xyz) in enumerate(objs):
+            shape[b, k, sh], colour[b, k, co], cont[b, k] = big, big, big
+            pos[b, k] = torch.tensor(xyz)
+    decoder = pair_outputs(objects)._replace(
+        pair_presence=None, pair_position=None, enum_shape=shape, enum_colour=colour, enum_position=pos,
+        enum_continue=cont,
+    )  # fmt: skip
+    decoded = streams.enumerated_objects(decoder)
+    assert [d.shape for d in decoded] == [(2, 5), (1, 5), (0, 5)]
+    assert cs.success_rate_batch(decoded, truth, 0.1).tolist() == [1.0, 1.0, 1.0]
+
+
+def test_pair_decoding_keeps_one_shape_per_object_of_a_colour() -> None:
+    out = pair_outputs([[(0, 3, (0.0, 1.5, 0.1)), (2, 3, (0.05, 1.5, 0.1)), (4, 3, (0.5, 1.5, 0.1))]])
+    out.pair_presence[0, 0 * NUM_COLOURS + 3] = 9.0  # the more probable shape of the object at x = 0
+    decoded = streams.enumerated_objects(out)[0]
+    assert sorted(decoded[:, 0].tolist()) == [0.0, 4.0]  # (2, 3) is within 0.15 m of (0, 3): dropped
+
+
+def test_pairs_enumerate_loss_is_summed_bce_plus_summed_l1() -> None:
+    out = pair_outputs([[(1, 2, (0.0, 1.0, 0.0))]], extra_logit=0.0)
+    shape = torch.tensor([[1, 5, -1]])
+    colour = torch.tensor([[2, 0, -1]])
+    position = torch.tensor([[[0.1, 1.0, 0.0], [0.0, 2.0, 0.2], [0.0, 0.0, 0.0]]])
+    lab = streams.FrameLabels(
+        n_objects=torch.tensor([2]), object_shape=shape, object_colour=colour, object_position=position,
+        queries=None, exists_answer=torch.zeros(1), locate_answer=torch.zeros(1, 3),  # type: ignore[arg-type]
+        on_top_class=torch.zeros(1, dtype=torch.int64), below_shape_class=torch.zeros(1, dtype=torch.int64),
+        screen_uv=torch.zeros(1, 2), screen_visible=torch.zeros(1),
+        present_pairs=streams.present_pairs(shape, colour),
+        pair_position=streams.pair_positions(shape, colour, position),
+    )  # fmt: skip
+    got = streams.pairs_enumerate_loss(out, lab).item()
+    sp = torch.nn.functional.softplus
+    # pair (1, 2): logit 8, present; pair (5, 0): logit 0, present (answered at the origin);
+    # 46 pairs at logit 0, absent.
+    presence = sp(torch.tensor(-8.0)) + sp(torch.tensor(0.0)) + 46 * sp(torch.tensor(0.0))
+    position_l1 = 0.1 + (0.0 + 2.0 + 0.2)
+    assert got == pytest.approx(presence.item() + position_l1, rel=1e-5)
+
+
+# --- Q targets -------------------------------------------------------------------------
+
+
+def test_advantage_targets_equal_a_hand_computation() -> None:
+    deltas = np.array([[10.0, 7.0, 6.0, 6.0], [8.0, 7.5, 5.0, 4.0]], dtype=np.float32)
+    gamma = 0.5
+    returns = torch.as_tensor(rl.q_targets(deltas, gamma))
+    # env 0: r = (3, 1, 0): G = (3 + 0.5 + 0, 1 + 0, 0) = (3.5, 1, 0)
+    # env 1: r = (0.5, 2.5, 1): G = (0.5 + 1.25 + 0.25, 2.5 + 0.5, 1) = (2, 3, 1)
+    torch.testing.assert_close(returns, torch.tensor([[3.5, 1.0, 0.0], [2.0, 3.0, 1.0]]))
+    advantage = rl.advantage_targets(returns)
+    torch.testing.assert_close(advantage, torch.tensor([[0.75, -1.0, -0.5], [-0.75, 1.0, 0.5]]))
+    assert rl.q_loss(torch.zeros(2, 3), advantage).item() == pytest.approx((2 * 0.75**2 + 2 + 2 * 0.25) / 6)
+
+
+def test_peek_targets_are_each_action_s_next_delta_below_the_mean() -> None:
+    torch.manual_seed(0)
+    env = small_env(num_envs=3)
+    config = model_config(
+        "small", resolution=(48, 48), n_actions=env.n_actions, cnn_channels=(4, 4, 8, 8, 8), lstm_hidden=16,
+        fc_width=16, embedding=16, head_hidden=16, dense_channels=8, dense_hidden=8,
+    )  # fmt: skip
+    model = SceneModel(config).eval()  # running batchnorm statistics: rows do not interact
+    rig = rig_for(config, env, CPU)
+    obs, labels = env.reset(seed=4)
+    visited = visit(None, labels, rig)
+    with torch.no_grad():
+        _, state = model.step(frame_input(obs, labels, None, rig, config.depth_scale_m, CPU, visited), None)
+    views = torch.as_tensor(labels["view"])
+    got = peek_advantages(model, env, state, views, visited, rig, CPU, False)
+    assert got.shape == (3, env.n_actions)
+    manual = []
+    with torch.no_grad():
+        for a in range(env.n_actions):
+            o, lab = env.peek(np.full(3, a))
+            frame = frame_input(o, lab, views, rig, config.depth_scale_m, CPU, visit(visited, lab, rig))
+            out, _ = model.step(frame, state)
+            fl = streams.frame_labels(lab, config.resolution, CPU)
+            manual.append(streams.delta(streams.stream_losses(model.heads(out.embedding, fl.queries, out.pairs), fl)))
+    manual_t = torch.stack(manual, dim=1)
+    torch.testing.assert_close(got, manual_t.mean(dim=1, keepdim=True) - manual_t, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(got.sum(dim=1), torch.zeros(3), atol=1e-4, rtol=0)
+    assert isinstance(state, ModelState) and isinstance(state.pairs, PairState)
+
+
+# --- statistics ------------------------------------------------------------------------
+
+
+def test_cluster_bootstrap_gives_the_known_answer() -> None:
+    clusters = np.repeat(np.arange(40), 16)
+    a = np.full(640, 0.7)
+    got = stats.cluster_bootstrap(a, a - 0.1, clusters)
+    assert (got.mean, got.low, got.high) == pytest.approx((0.1, 0.1, 0.1))
+    assert got.p_value == 0.0 and got.excludes_zero()
+    # Independent normal differences, one per cluster: the interval is mean ± 1.96 SE.
+    rng = np.random.default_rng(1)
+    diff = rng.normal(0.05, 1.0, size=4000)
+    got = stats.cluster_bootstrap(diff, np.zeros(4000), np.arange(4000), replicates=4000)
+    se = diff.std(ddof=1) / np.sqrt(4000)
+    assert got.mean == pytest.approx(diff.mean())
+    assert got.low == pytest.approx(diff.mean() - 1.96 * se, abs=0.3 * se)
+    assert got.high == pytest.approx(diff.mean() + 1.96 * se, abs=0.3 * se)
+    # Sixteen identical copies per cluster carry one cluster's information, not sixteen.
+    copies = stats.cluster_bootstrap(np.repeat(diff[:250], 16), np.zeros(4000), np.repeat(np.arange(250), 16))
+    alone = stats.cluster_bootstrap(diff[:250], np.zeros(250), np.arange(250))
+    assert copies.high - copies.low == pytest.approx(alone.high - alone.low, rel=0.15)
+
+
+def test_hierarchical_bootstrap_widens_with_disagreeing_seeds() -> None:
+    rng = np.random.default_rng(2)
+    clusters = [np.repeat(np.arange(20), 16)] * 3
+    same = [rng.normal(0.1, 0.2, size=320) for _ in range(3)]
+    shifted = [same[0] - 0.3, same[1], same[2] + 0.3]
+    zeros = [np.zeros(320)] * 3
+    narrow = stats.hierarchical_bootstrap(same, zeros, clusters, replicates=1000)
+    wide = stats.hierarchical_bootstrap(shifted, zeros, clusters, replicates=1000)
+    assert narrow.mean == pytest.approx(np.mean([s.mean() for s in same]))
+    assert wide.high - wide.low > 2 * (narrow.high - narrow.low)
+
+
+def test_holm_steps_down() -> None:
+    got = stats.holm({"a": 0.01, "b": 0.04, "c": 0.03, "d": 0.2})
+    assert got["a"]["p_adjusted"] == pytest.approx(0.04) and got["a"]["rejected"]
+    assert got["c"]["p_adjusted"] == pytest.approx(0.09) and not got["c"]["rejected"]
+    assert got["b"]["p_adjusted"] == pytest.approx(0.09) and not got["b"]["rejected"]  # monotone
+    assert got["d"]["p_adjusted"] == pytest.approx(0.2) and not got["d"]["rejected"]
+    assert got["a"]["level"] == pytest.approx(1 - 0.05 / 4)
+
+
+# --- evaluation outputs ------------------------------------------------------------------
+
+
+def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
+    """episodes.csv holds T rows per policy and episode, S in [0, 1], and the random policy's
+    rows are the mean of its seeds' own runs on the same episodes."""
+    runs = tmp_path / "runs"
+    tiny = ["--cnn-channels", "4", "4", "8", "8", "8", "--lstm-hidden", "16", "--fc-width", "16",
+            "--embedding", "16", "--head-hidden", "16", "--decoder-hidden", "16"]  # fmt: skip
+    common = ["--resolution", "32", "--num-envs", "2", "--steps", "3", "--threads", "1", "--no-progress"]
+    env = {"PYTHONPATH": str(TRAIN_SRC), "OMP_NUM_THREADS": "1"}
+    import os
+
+    env = os.environ | env
+    subprocess.run(
+        [sys.executable, "-m", "circumspect_train.train", "--runs-dir", str(runs), "--run-name", "t", "--updates", "2",
+         *common, *tiny], env=env, check=True, capture_output=True, cwd=ROOT,
+    )  # fmt: skip
+    out = tmp_path / "eval"
+    evaluate.evaluate(
+        evaluate.EvalArgs(checkpoint=str(runs / "t" / "checkpoint.pt"), out=str(out), episodes=4, num_envs=2,
+                          random_seeds=3, trajectories=2, threads=1, progress=False, replicates=200)
+    )  # fmt: skip
+    with (out / "episodes.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["policy", "episode", "frame", "success", "delta"]
+    by_policy: dict[str, list[dict[str, str]]] = {}
+    for row in rows:
+        by_policy.setdefault(row["policy"], []).append(row)
+    assert list(by_policy) == list(evaluate.POLICIES)
+    for policy_rows in by_policy.values():
+        assert sorted((int(r["episode"]), int(r["frame"])) for r in policy_rows) == [
+            (e, f) for e in range(4) for f in (1, 2, 3)
+        ]
+        assert all(0.0 <= float(r["success"]) <= 1.0 and float(r["delta"]) > 0 for r in policy_rows)
+    results = json.loads((out / "eval.json").read_text())
+    assert set(results["comparisons"]) == set(evaluate.POLICIES) - {"greedy"}
+    assert "holm" in results["comparisons"]["static+5"]["success_early"]
+    hist = results["policies"]["static+2"]["action_histogram_per_frame"]
+    assert hist == [[0, 0, 0, 0, 0, 4, 0]] * 2  # action index 5 is +2, every episode, both moves
+    for name in ("success.png", "delta.png", "trajectories.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The random rows: the mean of three seeded runs on the same episodes.
+    from circumspect_train import checkpoint
+
+    payload = checkpoint.load(runs / "t" / "checkpoint.pt")
+    model = SceneModel(checkpoint.model_config_of(payload))
+    checkpoint.load_model_state(model, payload, runs / "t" / "checkpoint.pt")
+    eval_env = make_env(setup="plain", num_envs=2, steps=3, resolution=32, min_objects=3, max_objects=6, seed=0,
+                        split="test")  # fmt: skip
+    deltas = [
+        evaluate.evaluate_policy(model, eval_env, "random", 2, 0, 0.1, CPU, False, policy_seed=k)["delta"]
+        for k in range(3)
+    ]
+    got = np.array([[float(r["delta"]) for r in by_policy["random"] if int(r["episode"]) == e] for e in range(4)])
+    np.testing.assert_allclose(got, np.mean(deltas, axis=0), rtol=1e-5)
+    assert not np.allclose(deltas[0], deltas[1])  # the seeds did act differently
