@@ -30,7 +30,7 @@ class Comparison:
     """Coverage of [low, high] (0.95 unless a correction asked for more)."""
 
     def excludes_zero(self) -> bool:
-        """Whether the interval lies wholly on one side of 0."""
+        """Whether the interval lies wholly on one side of 0 (False for an undefined interval)."""
         return self.low > 0 or self.high < 0
 
     def as_dict(self) -> dict[str, float]:
@@ -61,6 +61,8 @@ def cluster_bootstrap(
         )
     diff = a - b
     ids, inverse = np.unique(clusters, return_inverse=True)
+    if len(ids) < 2:  # one cluster says nothing about the spread between clusters
+        return Comparison(float(diff.mean()), float("nan"), float("nan"), float("nan"), level)
     sums = np.bincount(inverse, weights=diff)
     counts = np.bincount(inverse).astype(float)
     rng = np.random.default_rng(seed)
@@ -103,8 +105,9 @@ def hierarchical_bootstrap(
 def holm(p_values: dict[str, float], alpha: float = 0.05) -> dict[str, dict[str, float | bool]]:
     """Holm's step-down correction: for each hypothesis its adjusted p-value, whether it is
     rejected at family-wise level ``alpha``, and the interval level that matches its step
-    (1 − alpha / (m − rank)), at which its interval should be read."""
-    order = sorted(p_values, key=lambda k: p_values[k])
+    (1 − alpha / (m − rank)), at which its interval should be read. An undefined p-value
+    (NaN: too few clusters) sorts last and is never rejected."""
+    order = sorted(p_values, key=lambda k: (np.isnan(p_values[k]), p_values[k]))
     m = len(order)
     result: dict[str, dict[str, float | bool]] = {}
     running = 0.0
@@ -112,6 +115,6 @@ def holm(p_values: dict[str, float], alpha: float = 0.05) -> dict[str, dict[str,
     for rank, key in enumerate(order):
         adjusted = min(1.0, (m - rank) * p_values[key])
         running = max(running, adjusted)
-        still_rejecting = still_rejecting and p_values[key] <= alpha / (m - rank)
+        still_rejecting = still_rejecting and bool(p_values[key] <= alpha / (m - rank))
         result[key] = {"p_adjusted": running, "rejected": still_rejecting, "level": 1 - alpha / (m - rank)}
     return result
