@@ -72,9 +72,7 @@ class ActiveVisionVectorEnv(VectorEnv):
         self._last_rgb: np.ndarray | None = None
         self._env = _make_batch_env(num_envs, config, kwargs)
         self.num_envs = num_envs
-        self.single_observation_space, self.single_action_space = _single_spaces(
-            self._env.config, self._env.n_actions
-        )
+        self.single_observation_space, self.single_action_space = _single_spaces(self._env.config, self._env.n_actions)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._needs_reset = True
@@ -113,9 +111,7 @@ class ActiveVisionVectorEnv(VectorEnv):
         self._needs_reset = False
         return self._obs(obs), labels
 
-    def step(
-        self, actions: Any
-    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    def step(self, actions: Any) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         n = self.num_envs
         if self._needs_reset:
             obs, labels = self._env.reset()
@@ -140,9 +136,7 @@ class ActiveVisionEnv(gymnasium.Env):
     # One frame per camera move; the rate is only read by video recorders.
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(
-        self, config: SceneConfig | None = None, render_mode: str | None = None, **kwargs: Any
-    ) -> None:
+    def __init__(self, config: SceneConfig | None = None, render_mode: str | None = None, **kwargs: Any) -> None:
         _check_render_mode(render_mode, self.metadata["render_modes"])
         self._env = _make_batch_env(1, config, kwargs)
         self.observation_space, self.action_space = _single_spaces(self._env.config, self._env.n_actions)

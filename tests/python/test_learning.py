@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -215,7 +216,7 @@ def test_pair_decoding_keeps_one_shape_per_object_of_a_colour() -> None:
     out = pair_outputs([[(0, 3, (0.0, 1.5, 0.1)), (2, 3, (0.05, 1.5, 0.1)), (4, 3, (0.5, 1.5, 0.1))]])
     out.pair_presence[0, 0 * NUM_COLOURS + 3] = 9.0  # the more probable shape of the object at x = 0
     decoded = streams.enumerated_objects(out)[0]
-    assert sorted(decoded[:, 0].tolist()) == [0.0, 4.0]  # (2, 3) is within 0.15 m of (0, 3): dropped
+    assert sorted(decoded[:, 0].tolist()) == [0.0, 4.0]  # (2, 3) is within NMS_RADIUS_M of (0, 3): dropped
 
 
 def test_pairs_enumerate_loss_is_summed_bce_plus_summed_l1() -> None:
@@ -386,3 +387,14 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
     got = np.array([[float(r["delta"]) for r in by_policy["random"] if int(r["episode"]) == e] for e in range(4)])
     np.testing.assert_allclose(got, np.mean(deltas, axis=0), rtol=1e-5)
     assert not np.allclose(deltas[0], deltas[1])  # the seeds did act differently
+
+
+def test_pair_decoding_reports_pairs_above_the_presence_threshold() -> None:
+    out = pair_outputs([[(1, 2, (0.0, 1.5, 0.1)), (3, 5, (0.6, 1.5, 0.1))]])
+    out.pair_presence[0, 3 * NUM_COLOURS + 5] = math.log(0.3 / 0.7)  # probability 0.3
+    assert streams.PRESENCE_THRESHOLD < 0.3
+    assert sorted(streams.enumerated_objects(out)[0][:, 0].tolist()) == [1.0, 3.0]
+    assert streams.enumerated_objects(out, presence_threshold=0.5)[0][:, 0].tolist() == [1.0]
+    assert streams.enumerated_objects(out, presence_threshold=0.29)[0].shape == (2, 5)
+    with pytest.raises(ValueError, match="presence_threshold"):
+        streams.enumerated_objects(out, presence_threshold=1.0)

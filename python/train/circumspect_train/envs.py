@@ -32,8 +32,9 @@ os.environ.setdefault("LP_NUM_THREADS", "0")
 os.environ.setdefault("CIRCUMSPECT_RENDER_LANES", "1")
 
 import circumspect as cs
+from circumspect_train import streams
 from circumspect_train.geometry import Rig
-from circumspect_train.model import FrameInput, ModelConfig
+from circumspect_train.model import FrameInput, ModelConfig, ModelState, SceneModel, cat_frames
 
 DEFAULT_ACTIONS = (-5, -2, -1, 0, 1, 2, 5)
 _SEED_STRIDE = 1 << 32
@@ -135,3 +136,31 @@ def frame_input(
     motion = None if previous_views is None else rig.motion(previous_views, views)
     lookahead = None if visited is None else rig.lookahead(visited, views)
     return FrameInput(image, rig.point_map(depth, views), motion, lookahead)
+
+
+def peek_next_delta(
+    model: SceneModel,
+    env: cs.BatchEnv,
+    state: ModelState,
+    previous_views: torch.Tensor | None,
+    visited: torch.Tensor | None,
+    rig: Rig | None,
+    device: torch.device,
+    screen_uv_visible_only: bool = False,
+) -> torch.Tensor:
+    """δ of the next frame under every action, [A, B], with no gradient: ``env.peek`` shows
+    each action's next view (the env does not move), and the model answers on it from its
+    current ``state``. All actions go through one forward pass of A·B rows (action-major), so
+    batchnorm normalises over every action's next frame together, the same for all of them."""
+    config = model.config
+    peeks = [env.peek(np.full(env.num_envs, a, dtype=np.int64)) for a in range(env.n_actions)]
+    with torch.no_grad():
+        frames = [
+            frame_input(obs, labels, previous_views, rig, config.depth_scale_m, device, visit(visited, labels, rig))
+            for obs, labels in peeks
+        ]
+        out, _ = model.step(cat_frames(frames), state.repeat(env.n_actions))
+        lab = streams.cat_labels([streams.frame_labels(labels, config.resolution, device) for _, labels in peeks])
+        heads = model.heads(out.embedding, lab.queries, out.pairs)
+        next_delta = streams.delta(streams.stream_losses(heads, lab, screen_uv_visible_only))
+    return next_delta.view(env.n_actions, env.num_envs)

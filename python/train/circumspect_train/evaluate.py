@@ -42,7 +42,7 @@ from tqdm import tqdm
 import circumspect as cs
 from circumspect_train import checkpoint, stats, streams
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import frame_input, make_env, pick_device, rig_for, visit
+from circumspect_train.envs import frame_input, make_env, peek_next_delta, pick_device, rig_for, visit
 from circumspect_train.geometry import Rig
 from circumspect_train.model import ModelState, SceneModel, StepOutput
 from circumspect_train.plots import plot_delta, plot_success, plot_trajectories
@@ -129,18 +129,23 @@ def choose_actions(
     if policy == "greedy":
         return out.q.argmax(dim=1).cpu().numpy()
     if policy == "oracle":
-        next_delta = np.empty((env.n_actions, batch), dtype=np.float64)
-        for a in range(env.n_actions):
-            obs, labels = env.peek(np.full(batch, a, dtype=np.int64))
-            lab = streams.frame_labels(labels, model.config.resolution, device)
-            frame = frame_input(
-                obs, labels, views, rig, model.config.depth_scale_m, device, visit(visited, labels, rig)
-            )
-            peek_out, _ = model.step(frame, state)
-            heads = model.heads(peek_out.embedding, lab.queries, peek_out.pairs)
-            next_delta[a] = streams.delta(streams.stream_losses(heads, lab)).cpu().numpy()
-        return next_delta.argmin(axis=0)
+        return oracle_actions(env, model, state, views, visited, rig, device)
     raise ValueError(f"unknown policy {policy!r}; choose from {POLICIES} or static+K")
+
+
+def oracle_actions(
+    env: cs.BatchEnv,
+    model: SceneModel,
+    state: ModelState,
+    views: torch.Tensor,
+    visited: torch.Tensor | None,
+    rig: Rig | None,
+    device: torch.device,
+) -> np.ndarray:
+    """The one-step oracle: for every env, the action whose next view gives the lowest δ
+    (:func:`~circumspect_train.envs.peek_next_delta`, as the training's peek targets)."""
+    next_delta = peek_next_delta(model, env, state, views, visited, rig, device)
+    return next_delta.argmin(dim=0).cpu().numpy()
 
 
 @torch.no_grad()

@@ -17,6 +17,7 @@ mask. It trains the model but is not a stream, so it is not part of δ.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -309,22 +310,40 @@ def delta(losses: dict[str, torch.Tensor]) -> torch.Tensor:
     return torch.stack(list(losses.values()), dim=0).sum(dim=0)
 
 
-NMS_RADIUS_M = 0.15
-"""Pairs of one colour closer than this are taken for one object (the per-pair decoding)."""
+PRESENCE_THRESHOLD = 0.2
+"""A pair is reported when its presence probability is above this (the per-pair decoding).
+
+Chosen on the validation split (256 episodes of the static +5 policy, both setups, the demo's
+checkpoints, thresholds 0.2 to 0.6): S at frames 2–6 rises from 0.40 at ½ to 0.58 at 0.2 on
+the plain setup (0.32 to 0.48 with the occluder) while S at frame 14 stays within ±0.01,
+because early in an episode the memory is rightly unsure of objects it has only glimpsed,
+and a glimpsed object counts for success only if it is reported."""
+
+NMS_RADIUS_M = 0.25
+"""Pairs of one colour closer than this are taken for one object (the per-pair decoding);
+chosen on the validation split with :data:`PRESENCE_THRESHOLD` (0.1 to 0.25 m)."""
 
 
-def enumerated_objects(out: HeadOutputs, nms_radius_m: float = NMS_RADIUS_M) -> list[np.ndarray]:
+def enumerated_objects(
+    out: HeadOutputs, presence_threshold: float | None = None, nms_radius_m: float | None = None
+) -> list[np.ndarray]:
     """Decode the enumerate head into one [P_b, 5] array (shape, colour, x, y, z) per env,
     the format ``circumspect.success_rate`` takes.
 
     Decoder: it emits objects while its continue flag says so: P_b is the number of leading
-    steps with probability > 0.5. Pairs: every pair with presence probability > 0.5, except
-    that of several pairs of one colour within ``nms_radius_m`` of a more probable one only
-    the most probable is kept (they are one object whose shape the model is unsure of).
+    steps with probability > 0.5. Pairs: every pair with presence probability above
+    ``presence_threshold`` (default :data:`PRESENCE_THRESHOLD`), except that of several pairs
+    of one colour within ``nms_radius_m`` (default :data:`NMS_RADIUS_M`) of a more probable one
+    only the most probable is kept (they are one object whose shape the model is unsure of).
     """
     if out.pair_presence is not None:
         assert out.pair_position is not None
-        return _decode_pairs(out.pair_presence, out.pair_position, nms_radius_m)
+        threshold = PRESENCE_THRESHOLD if presence_threshold is None else presence_threshold
+        if not 0.0 < threshold < 1.0:
+            raise ValueError(f"presence_threshold must be in (0, 1), got {threshold}")
+        radius = NMS_RADIUS_M if nms_radius_m is None else nms_radius_m
+        logit = math.log(threshold / (1.0 - threshold))
+        return _decode_pairs(out.pair_presence - logit, out.pair_position, radius)
     assert out.enum_continue is not None and out.enum_shape is not None
     assert out.enum_colour is not None and out.enum_position is not None
     cont = (out.enum_continue.detach() > 0).cpu().numpy()

@@ -33,9 +33,9 @@ from tqdm import tqdm
 import circumspect as cs
 from circumspect_train import checkpoint, rl, streams
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import frame_input, make_env, pick_device, rig_for, scene_seed, visit
+from circumspect_train.envs import frame_input, make_env, peek_next_delta, pick_device, rig_for, scene_seed, visit
 from circumspect_train.geometry import Rig
-from circumspect_train.model import ModelConfig, ModelState, SceneModel, cat_frames, model_config
+from circumspect_train.model import ModelConfig, ModelState, SceneModel, model_config
 from circumspect_train.perception import DenseOutput, PairState, cat_states
 
 # Logged metrics that measure time, not learning: they differ between any two runs, so
@@ -315,21 +315,7 @@ def peek_advantages(
     """For every action, how much lower than the mean over actions the next frame's δ is
     (no gradient): ``env.peek`` shows each action's next view, and the model, from its current
     ``state``, answers on it. Returns [B, A]."""
-    config = model.config
-    actions = np.arange(env.n_actions)
-    peeks = [env.peek(np.full(env.num_envs, a, dtype=np.int64)) for a in actions]
-    with torch.no_grad():
-        # All actions in one forward pass of A·B rows (action-major): batchnorm then
-        # normalises over every action's next frame together, the same for all of them.
-        frames = [
-            frame_input(obs, labels, views, rig, config.depth_scale_m, device, visit(visited, labels, rig))
-            for obs, labels in peeks
-        ]
-        out, _ = model.step(cat_frames(frames), state.repeat(env.n_actions))
-        lab = streams.cat_labels([streams.frame_labels(labels, config.resolution, device) for _, labels in peeks])
-        heads = model.heads(out.embedding, lab.queries, out.pairs)
-        next_delta = streams.delta(streams.stream_losses(heads, lab, screen_uv_visible_only))
-    stacked = next_delta.view(env.n_actions, env.num_envs).T  # [B, A]
+    stacked = peek_next_delta(model, env, state, views, visited, rig, device, screen_uv_visible_only).T  # [B, A]
     return stacked.mean(dim=1, keepdim=True) - stacked
 
 
