@@ -23,7 +23,7 @@ from circumspect_train.cli import parse, run_cli
 from circumspect_train.evaluate import POLICIES, EvalArgs, evaluate, format_table
 from circumspect_train.train import Args, run_name, train
 
-DEMO_UPDATES = 500
+DEMO_UPDATES = 400
 """Training updates per setup in the demo (16 episodes of 14 frames each)."""
 
 

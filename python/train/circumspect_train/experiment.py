@@ -12,7 +12,7 @@ episodes for every policy of a seed; each seed its own episodes), and writes per
   batches within each, with Holm's correction across the baselines;
 - ``success.png`` and ``delta.png`` with those bands.
 
-About 85 minutes on the 2-core VM with the defaults (docs/benchmarks.md). It does not tune
+About 75 minutes on the 2-core VM with the defaults (docs/benchmarks.md). It does not tune
 anything: settings come from the validation split, and this reports on the test split.
 """
 
@@ -48,7 +48,7 @@ class ExperimentArgs:
     """Training seeds per setup."""
     preset: str = "small"
     """Model preset."""
-    updates: int = 1100
+    updates: int = 800
     """Training updates per seed (16 episodes of 14 frames each)."""
     eps_end: float = 0.1
     """ε reached after ``updates`` updates."""
