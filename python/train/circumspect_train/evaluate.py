@@ -332,6 +332,12 @@ def summarise(run: dict[str, Any], clusters: np.ndarray, n_actions: int, replica
     }
 
 
+def _cell(value: float) -> str:
+    """A table cell of width 6: as many decimals (3 at most) as leave a space before the value."""
+    text = next((t for t in (f"{value:.{d}f}" for d in (3, 2, 1)) if len(t) <= 5), f"{value:.0f}")
+    return f"{text:>6}"
+
+
 def format_table(results: dict[str, Any]) -> str:
     """Per-frame S (τ = 0.1 m) and mean δ of every policy, and the greedy policy's paired
     differences against each baseline (95 % intervals), as aligned text."""
@@ -342,12 +348,7 @@ def format_table(results: dict[str, Any]) -> str:
         lines += [f"{caption}, after each frame:", head]
         early = "success_early" if key == "success_rate" else "delta_early"
         for policy, res in results["policies"].items():
-            cells = "".join(f"{v:6.3f}" if abs(v) < 10 else f"{v:6.2f}" for v in res[key])
-            lines.append(
-                f"{policy:<10}{cells}{res[early]:6.3f}"
-                if abs(res[early]) < 10
-                else f"{policy:<10}{cells}{res[early]:6.2f}"
-            )
+            lines.append(f"{policy:<10}" + "".join(_cell(v) for v in [*res[key], res[early]]))
     comparisons = results.get("comparisons", {})
     if comparisons:
         lines.append("greedy minus baseline, frames 2-6 mean [95% CI] (delta: baseline minus greedy), Holm-adjusted p:")

@@ -73,8 +73,9 @@ class ModelConfig:
     """Per-channel (r, g, b, depth) mean subtracted from the frame inside the model."""
     input_std: tuple[float, float, float, float] = (0.09, 0.09, 0.10, 0.35)
     """Per-channel std the frame is divided by after that. Frames are mostly grey ground, so
-    raw colour varies by only ≈ 0.07–0.11; without this the CNN learnt colour slowly
-    (docs/benchmarks.md, "Training"). Defaults are the statistics of both setups at 64²."""
+    raw colour varies by only ≈ 0.07–0.11; without this the CNN learnt colour slowly (a CNN
+    of these layers told which colours a frame shows: 0.71 after 800 steps on raw input, 0.85
+    normalised). Defaults are the statistics of both setups at 64²."""
     pooled_features: bool = True
     """Add each of the last three conv layers' channel-wise global max to the flattened
     CNN output: position-free "is there such a patch anywhere" features for the questions
