@@ -12,8 +12,9 @@ episodes for every policy of a seed; each seed its own episodes), and writes per
   batches within each, with Holm's correction across the baselines;
 - ``success.png`` and ``delta.png`` with those bands.
 
-About 75 minutes on the 2-core VM with the defaults (docs/benchmarks.md). It does not tune
-anything: settings come from the validation split, and this reports on the test split.
+About 60 minutes on the 2-core VM with the defaults (docs/benchmarks.md, "Experiment"). It
+does not tune anything: settings come from the validation split, and this reports on the
+test split.
 """
 
 from __future__ import annotations
