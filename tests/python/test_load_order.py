@@ -50,8 +50,9 @@ CASES = {
     ],
 }
 BACKENDS = ("vulkan", "gl", "auto")
-# torch.compile runs a C++ compiler (tens of seconds): once per backend that matters.
-SKIP = {("env_then_compile", "auto")}
+# torch.compile runs a C++ compiler (tens of seconds): once per backend that matters, so it is
+# not run under "auto" (which picks vulkan here). Every other case runs on every backend.
+PAIRS = [(case, b) for case in sorted(CASES) for b in BACKENDS if (case, b) != ("env_then_compile", "auto")]
 
 
 def _script(case: str, backend: str) -> str:
@@ -69,11 +70,8 @@ def _require_triton() -> None:
         pytest.skip("triton is not installed: the clash it guards against cannot happen here")
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize(("case", "backend"), PAIRS)
 def test_any_order_works(case: str, backend: str) -> None:
-    if (case, backend) in SKIP:
-        pytest.skip("torch.compile is checked on the vulkan and gl backends only (it takes a C++ build)")
     _require_triton()
     env = {k: v for k, v in os.environ.items() if k != "CIRCUMSPECT_BACKEND"}
     done = subprocess.run(
