@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Kill/resume fault test (issue #8, SPEC §10: "an interrupted dump or training run resumes
+"""Kill/resume fault test (the rule "an interrupted dump or training run resumes
 where it stopped").
 
 Two experiments, each seeded (``--seed``) so that the kill points are reproducible:

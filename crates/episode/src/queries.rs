@@ -1,7 +1,7 @@
 //! Per-episode queries of the streams that take a (shape, colour) input.
 //!
 //! Drawn once per episode from the episode's own random stream, so that the same
-//! `(seed, scene index)` always asks the same questions. Balanced as SPEC §5 says: about
+//! `(seed, scene index)` always asks the same questions. Balanced: about
 //! half of the `exists` queries name an absent pair; `on_top` and `below_shape` queries
 //! prefer objects that take part in a stack.
 

@@ -1,4 +1,4 @@
-//! `StepLabels`: the labels of SPEC §5 for every env's current view, as padded,
+//! `StepLabels`: the per-view question labels for every env's current view, as padded,
 //! fixed-shape, row-major arrays with counts.
 //!
 //! Shapes use `B = num_envs` and `M = max_objects`; object slots past an env's count hold
