@@ -129,23 +129,9 @@ def choose_actions(
     if policy == "greedy":
         return out.q.argmax(dim=1).cpu().numpy()
     if policy == "oracle":
-        return oracle_actions(env, model, state, views, visited, rig, device)
+        # The one-step oracle: per env, the action whose next view gives the lowest δ.
+        return peek_next_delta(model, env, state, views, visited, rig, device).argmin(dim=0).cpu().numpy()
     raise ValueError(f"unknown policy {policy!r}; choose from {POLICIES} or static+K")
-
-
-def oracle_actions(
-    env: cs.BatchEnv,
-    model: SceneModel,
-    state: ModelState,
-    views: torch.Tensor,
-    visited: torch.Tensor | None,
-    rig: Rig | None,
-    device: torch.device,
-) -> np.ndarray:
-    """The one-step oracle: for every env, the action whose next view gives the lowest δ
-    (:func:`~circumspect_train.envs.peek_next_delta`, as the training's peek targets)."""
-    next_delta = peek_next_delta(model, env, state, views, visited, rig, device)
-    return next_delta.argmin(dim=0).cpu().numpy()
 
 
 @torch.no_grad()
