@@ -25,7 +25,7 @@ RUST_SOURCES := Cargo.toml Cargo.lock $(shell find crates src -name '*.rs' -o -n
 PY_SOURCES   := pyproject.toml $(shell find python/circumspect -type f 2>/dev/null)
 TRAIN_SOURCES := $(shell find python/train -type f -name '*.py' -o -name pyproject.toml 2>/dev/null)
 
-.PHONY: help demo experiment test sysdeps venv wheel train-pkg rust-test py-test stubtest lint \
+.PHONY: help demo experiment test sysdeps venv wheel train-pkg cli rust-test py-test stubtest lint \
         bench bench-python clean
 
 help:
@@ -74,6 +74,13 @@ train-pkg: .stamps/train
 	$(PIP) install -q --no-deps -e python/train
 	@touch $@
 
+# The `circumspect` CLI (release), which the dataset, bad-input and kill/resume tests run.
+cli: .stamps/cli
+.stamps/cli: .stamps/sysdeps $(RUST_SOURCES)
+	@mkdir -p .stamps
+	$(CARGO) build --release --bin circumspect
+	@touch $@
+
 # --- tests ------------------------------------------------------------------------------
 test: sysdeps venv
 	$(MAKE) rust-test
@@ -82,7 +89,7 @@ test: sysdeps venv
 rust-test: sysdeps
 	$(CARGO) test --release --workspace --exclude circumspect-pybind
 
-py-test: .stamps/train
+py-test: .stamps/train .stamps/cli
 	$(PY) -m pytest -q tests/python
 	$(MAKE) stubtest
 
@@ -127,6 +134,5 @@ fuzz:
 	FUZZ_SECONDS=$(FUZZ_SECONDS) CARGO=$(CARGO) scripts/fuzz.sh
 
 # SIGKILL a training run and a dataset dump at seeded random points, resume, compare.
-kill-test: sysdeps .stamps/train
-	$(CARGO) build --release --bin circumspect
+kill-test: sysdeps .stamps/train .stamps/cli
 	$(PY) scripts/kill_resume.py --require-dump

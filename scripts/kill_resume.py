@@ -6,24 +6,25 @@ Two experiments, each seeded (``--seed``) so that the kill points are reproducib
 
 train
     A tiny ``circumspect-train`` run (small CNN, 2 envs, 3 frames, checkpoint every update)
-    is run uninterrupted twice (reference A and B; B tells whether CPU training is
-    bit-deterministic at all). Then the same run is started, SIGKILLed after a random delay,
-    restarted with ``--resume`` (or fresh, if it died before its first checkpoint), killed
-    again, ... ``--kills`` times, and finally run to completion. The resumed run must reach
-    the same final update count; if A and B agree bit for bit, the resumed run's final
-    weights, optimizer state and per-update loss metrics must equal A's bit for bit too,
-    otherwise they are compared with a tolerance and the spread of A vs B is reported.
+    is run uninterrupted twice (reference A and B, which must be bit-identical). Then the
+    same run is started, SIGKILLed after a random delay, restarted with ``--resume`` (or
+    fresh, if it died before its first checkpoint), killed again, ... ``--kills`` times, and
+    finally run to completion. The resumed run must reach the same final update count, and
+    its final weights, optimizer state and per-update loss metrics must equal A's bit for
+    bit. At least one kill must land after a checkpoint, so that a run resumes from one.
 
 dump
     ``circumspect dump --setup plain --scenes 20 --shard-size 5 --seed 1`` into a reference
     directory, uninterrupted. Then ``--dump-rounds`` times into a fresh directory: SIGKILLed
     after a random delay (within one uninterrupted dump's time), re-run and killed again,
-    until a run completes on its own or ``--kills`` kills have landed, then re-run to
-    completion. Each round's manifest (every shard's file, scene range, size and SHA-256) must
-    equal the reference's, each shard file's SHA-256 must match its entry, no
-    ``.partial``/``.tmp`` file or unlisted shard may be left behind, and one more run over the
-    complete dump must change no file. Skipped (reported as SKIPPED) when the binary has no
-    ``dump`` subcommand, unless ``--require-dump``.
+    ``--kills`` times, then re-run to completion. Each round's manifest (every shard's file,
+    scene range, size and SHA-256) must equal the reference's, each shard file's SHA-256 must
+    match its entry, no ``.partial``/``.tmp`` file or unlisted shard may be left behind, and
+    one more run over the complete dump must change no file. A binary without the ``dump`` subcommand is a failure.
+
+Every planned kill must land while its process still runs: a kill that would come after
+the process has ended is a failed trial, and the trial is rerun from the same state with
+its delay window halved (at most 6 attempts, then the script fails).
 
 Exit status: 0 when every experiment that ran passed, 1 on any mismatch or failure.
 Run via ``make kill-test`` or ``python scripts/kill_resume.py --help``.
@@ -125,6 +126,41 @@ def sha256(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+MAX_ATTEMPTS = 6
+
+
+def snapshot(src: Path, dst: Path) -> None:
+    """Copy directory `src` to `dst` (replacing it); an absent `src` is recorded as absent."""
+    shutil.rmtree(dst, ignore_errors=True)
+    if src.exists():
+        shutil.copytree(src, dst)
+
+
+def restore(saved: Path, dst: Path) -> None:
+    shutil.rmtree(dst, ignore_errors=True)
+    if saved.exists():
+        shutil.copytree(saved, dst)
+
+
+def kill_must_land(attempt: Any, state: Path, saved: Path, what: str, logfile: Path) -> tuple[bool, int, float, int]:
+    """Run `attempt(scale)` until its SIGKILL lands while the process still runs.
+
+    A kill that comes after the process has ended tests nothing: the trial then fails, the
+    state directory is put back as it was before the trial, and the trial is rerun with its
+    delay window halved, up to MAX_ATTEMPTS times. Returns (killed, rc, delay, attempts).
+    """
+    snapshot(state, saved)
+    for n in range(MAX_ATTEMPTS):
+        killed, rc, delay = attempt(0.5**n)
+        if killed:
+            return killed, rc, delay, n + 1
+        if rc != 0:
+            raise Failure(f"{what}: the run exited {rc} on its own (log: {logfile})")
+        log(f"{what}: the run ended before its kill at {delay:.2f}s; rerunning the trial with a shorter delay")
+        restore(saved, state)
+    raise Failure(f"{what}: no kill landed in {MAX_ATTEMPTS} attempts (the run is too short to kill)")
 
 
 # --- training ------------------------------------------------------------------------------
@@ -260,37 +296,47 @@ def experiment_train(args: argparse.Namespace, rng: random.Random, work: Path) -
     log(f"train: reference B took {t_b:.1f}s; A vs B bit-identical: {deterministic} ({ab})")
 
     name = "killed"
-    ckpt = runs / name / "checkpoint.pt"
+    run_dir = runs / name
+    ckpt = run_dir / "checkpoint.pt"
     kills: list[dict[str, Any]] = []
     for trial in range(args.kills):
         resume = ckpt.is_file()
         before = int(load_checkpoint(ckpt)["state"]["update"]) if resume else None
-        # Start-up (imports, renderer) takes about t_ckpt; the first kill lands inside it,
-        # before any checkpoint exists. The others land among the updates still to run and
-        # their checkpoint writes: a random delay after this process wrote its first
-        # checkpoint, within the time the remaining updates take (per_update each).
+        # With more than one kill, kill 0 lands inside start-up (imports, renderer: about
+        # t_ckpt), before any checkpoint exists. Every other kill lands a random delay after
+        # the restarted process wrote its first checkpoint, within the time its remaining
+        # updates take (per_update each), so it hits updates and checkpoint writes.
         per_update = (t_ref - t_ckpt) / u
         left = u - (before or 0) - 1
         cmd = base + train_flags(runs, name, u) + (["--resume"] if resume else [])
-        if trial == 0:
-            delay = rng.uniform(0.1, 0.9) * t_ckpt
-            killed, rc = run_and_kill(cmd, logfile, delay)
-        else:
-            delay = rng.uniform(0.0, 0.8 * left * per_update)
-            killed, rc = run_and_kill(cmd, logfile, delay, armed_by=ckpt)
+        in_start_up = trial == 0 and args.kills > 1
+        window = 0.8 * t_ckpt if in_start_up else 0.8 * left * per_update
+
+        def attempt(
+            scale: float, cmd: list[str] = cmd, window: float = window, in_start_up: bool = in_start_up
+        ) -> tuple[bool, int, float]:
+            delay = rng.uniform(0.1 if in_start_up else 0.0, 1.0) * window * scale
+            killed, rc = run_and_kill(cmd, logfile, delay, armed_by=None if in_start_up else ckpt)
+            return killed, rc, delay
+
+        killed, rc, delay, attempts = kill_must_land(
+            attempt, run_dir, work / "snapshot", f"train kill {trial}", logfile
+        )
         after = int(load_checkpoint(ckpt)["state"]["update"]) if ckpt.is_file() else None
-        kills.append({"trial": trial, "delay_s": round(delay, 2), "from": "start" if trial == 0 else "first checkpoint",
+        kills.append({"trial": trial, "delay_s": round(delay, 2), "attempts": attempts,
+                      "from": "start" if in_start_up else "first checkpoint",
                       "resume": resume, "killed": killed,
                       "rc": rc, "checkpoint_update_before": before, "checkpoint_update_after": after})  # fmt: skip
         log(f"train: kill {trial}: {kills[-1]}")
-        if not killed:
-            if rc != 0:
-                raise Failure(f"train: interrupted run exited {rc} on its own (log: {logfile})")
-            break
         if before is not None and (after is None or after < before):
             raise Failure(f"train: checkpoint went backwards or vanished: {before} -> {after}")
     final_cmd = base + train_flags(runs, name, u) + (["--resume"] if ckpt.is_file() else [])
+    final_from = int(load_checkpoint(ckpt)["state"]["update"]) if ckpt.is_file() else None
+    log_start = logfile.stat().st_size
     run_to_end(final_cmd, logfile, args.timeout)
+    with logfile.open("rb") as fh:
+        fh.seek(log_start)
+        final_log = fh.read().decode(errors="replace")
     res = compare_runs(runs / "ref_a", runs / name, u)
     log(f"train: resumed vs A: {res}")
 
@@ -301,16 +347,21 @@ def experiment_train(args: argparse.Namespace, rng: random.Random, work: Path) -
         problems.append(f"metrics.jsonl holds updates {res['metric_updates']}, expected 1..{u}")
     if not res["epsilon_equal"]:
         problems.append("final epsilon differs")
-    if deterministic:
-        for key in ("param_tensors_differing", "optimizer_leaves_differing", "metric_values_differing"):
-            if res[key]:
-                problems.append(f"{key} = {res[key]} although two uninterrupted runs are bit-identical "
-                                f"(first: {res['first_differences']})")  # fmt: skip
-    else:
-        # Not bit-deterministic: the resumed run may differ from A by no more than B does.
-        tol = max(ab["param_max_abs_diff"], 1e-6) * 10
-        if res["param_max_abs_diff"] > tol:
-            problems.append(f"params differ by {res['param_max_abs_diff']:.3g}, more than 10x the A/B spread")
+    # Bit for bit: two uninterrupted CPU runs with the same seeds are bit-identical, so the
+    # resumed run must equal A exactly. Any difference between A and B is itself a failure
+    # (a broken determinism rule), not a reason to compare more loosely.
+    if not deterministic:
+        problems.append(f"two uninterrupted runs differ (first: {ab['first_differences']}); "
+                        "training must be bit-deterministic on CPU")  # fmt: skip
+    for key in ("param_tensors_differing", "optimizer_leaves_differing", "metric_values_differing"):
+        if res[key]:
+            problems.append(f"resumed run: {key} = {res[key]} (first: {res['first_differences']})")
+    if not any(k["from"] == "first checkpoint" and k["checkpoint_update_after"] for k in kills):
+        problems.append("no kill landed after a checkpoint, so no run resumed from one")
+    # A run that started over would reproduce A as well (training is deterministic): the last
+    # run must say that it resumed, and from the checkpoint that the last kill left.
+    if final_from is not None and f"at update {final_from} of {u}" not in final_log:
+        problems.append(f"the last run did not resume from update {final_from} (log: {logfile})")
     killed_count = sum(k["killed"] for k in kills)
     return {
         "name": "train",
@@ -362,11 +413,7 @@ def check_dump_dir(d: Path) -> dict[str, Any]:
 def experiment_dump(args: argparse.Namespace, rng: random.Random, work: Path) -> dict[str, Any]:
     binary = Path(args.binary)
     if not has_dump(binary):
-        msg = f"{binary} has no `dump` subcommand (build it: cargo build --release --bin circumspect)"
-        if args.require_dump:
-            raise Failure(msg)
-        log(f"dump: SKIPPED: {msg}")
-        return {"name": "dump", "passed": True, "skipped": msg}
+        raise Failure(f"{binary} has no `dump` subcommand (build it: cargo build --release --bin circumspect)")
     logfile = work / "dump.log"
     ref = work / "dump_ref"
     log("dump: reference dump ...")
@@ -377,23 +424,25 @@ def experiment_dump(args: argparse.Namespace, rng: random.Random, work: Path) ->
     problems: list[str] = []
     rounds: list[dict[str, Any]] = []
     for r in range(args.dump_rounds):
-        # Each round: a fresh directory, killed again and again (a random delay within one
-        # uninterrupted dump's time, start-up included) until a run completes on its own or
-        # --kills kills have landed, then one last run that must complete it.
+        # Each round: a fresh directory, killed --kills times (each a random delay within one
+        # uninterrupted dump's time, start-up included; a kill that comes after the dump has
+        # ended is rerun with a shorter delay), then one last run that must complete it.
         out = work / f"dump_killed_{r}"
         trials: list[dict[str, Any]] = []
-        for _ in range(args.kills):
-            delay = rng.uniform(0.0, 1.0) * t_ref
-            killed, rc = run_and_kill(dump_command(binary, out), logfile, delay)
+        for k in range(args.kills):
+
+            def attempt(scale: float, out: Path = out) -> tuple[bool, int, float]:
+                delay = rng.uniform(0.0, 1.0) * t_ref * scale
+                killed, rc = run_and_kill(dump_command(binary, out), logfile, delay)
+                return killed, rc, delay
+
+            killed, rc, delay, attempts = kill_must_land(attempt, out, work / "snapshot", f"dump round {r} kill {k}",
+                                                         logfile)  # fmt: skip
             mpath = out / "manifest.json"
             done = len(json.loads(mpath.read_text())["shards"]) if mpath.is_file() else 0
             partial = sorted(p.name for p in out.glob("*.partial")) if out.is_dir() else []
-            trials.append({"delay_s": round(delay, 3), "killed": killed, "rc": rc, "shards_done": done,
-                           "partial_left": partial})  # fmt: skip
-            if not killed:
-                if rc != 0:
-                    raise Failure(f"dump: interrupted dump exited {rc} on its own (log: {logfile})")
-                break
+            trials.append({"delay_s": round(delay, 3), "attempts": attempts, "killed": killed, "rc": rc,
+                           "shards_done": done, "partial_left": partial})  # fmt: skip
         run_to_end(dump_command(binary, out), logfile, args.timeout)
         manifest = check_dump_dir(out)
         if manifest != ref_manifest:
@@ -427,7 +476,6 @@ def main() -> int:
     ap.add_argument("--updates", type=int, default=150, help="training updates of the tiny run (default 150)")
     ap.add_argument("--only", choices=["train", "dump"], help="run one experiment only")
     ap.add_argument("--binary", default=str(REPO / "target/release/circumspect"), help="circumspect CLI binary")
-    ap.add_argument("--require-dump", action="store_true", help="fail (not skip) when the CLI has no dump")
     ap.add_argument("--work", type=Path, help="work directory (default: a fresh temporary one, removed on success)")
     ap.add_argument("--timeout", type=float, default=900, help="seconds allowed to one uninterrupted run")
     ap.add_argument("--report", type=Path, help="write the results as JSON here")
@@ -453,7 +501,7 @@ def main() -> int:
             res = {"name": name, "passed": False, "problems": [f"{type(exc).__name__}: {exc}"]}
         results.append(res)
         ok &= bool(res["passed"])
-        status = "SKIPPED" if res.get("skipped") else ("PASS" if res["passed"] else "FAIL")
+        status = "PASS" if res["passed"] else "FAIL"
         log(f"{name}: {status} {res.get('problems') or ''}")
     if args.report:
         args.report.write_text(json.dumps(results, indent=2, default=str))

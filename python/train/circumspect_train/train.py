@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import sys
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
@@ -504,6 +505,8 @@ def train(args: Args) -> Path:
         checkpoint.load_optimizer_state(optimizer, payload, ckpt_path)
         start_update = int(payload["state"]["update"])
         set_rng_states(payload["state"]["rng"][min(ranks.rank, len(payload["state"]["rng"]) - 1)], action_rng)
+        if ranks.is_main:
+            print(f"resuming {run_dir} at update {start_update} of {args.updates}", file=sys.stderr, flush=True)
     if args.source != "live":
         if ranks.world_size > 1:
             raise ValueError("distributed training needs source='live' (a dataset has one scene sequence)")
