@@ -9,10 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from needs import need
 
 import circumspect as cs
 
 ROOT = Path(__file__).resolve().parents[2]
+BINARY = ROOT / "target" / "release" / "circumspect"
+#: Where the training package's console scripts are installed (beside this interpreter).
+SCRIPTS = Path(sys.executable).parent
 
 
 def _no_panic(excinfo: pytest.ExceptionInfo[BaseException]) -> None:
@@ -216,9 +220,7 @@ def test_returns_and_success_bad_input() -> None:
 
 
 def test_cli_bad_input_exits_nonzero_with_a_message() -> None:
-    binary = ROOT / "target" / "release" / "circumspect"
-    if not binary.exists():
-        pytest.skip(f"{binary} not built (make builds it)")
+    need(BINARY.exists(), f"{BINARY} not built (make builds it)")
     cases = [
         (["scene", "--setup", "spiral"], "--setup"),
         (["scene", "--resolution", "0"], "resolution"),
@@ -227,7 +229,7 @@ def test_cli_bad_input_exits_nonzero_with_a_message() -> None:
         (["nonsense"], "nonsense"),
     ]
     for args, needle in cases:
-        out = subprocess.run([str(binary), *args], capture_output=True, text=True, timeout=60)
+        out = subprocess.run([str(BINARY), *args], capture_output=True, text=True, timeout=60)
         assert out.returncode != 0, args
         assert needle in out.stderr, (args, out.stderr)
         assert "panicked" not in out.stderr, (args, out.stderr)
@@ -255,9 +257,8 @@ def test_no_panic_exception_type_is_reachable() -> None:
     ],
 )
 def test_training_scripts_reject_bad_arguments(tmp_path: Path, script: str, args: list[str], needle: str) -> None:
-    exe = Path(sys.executable).parent / script
-    if not exe.exists():
-        pytest.skip(f"{script} not installed (make installs python/train)")
+    exe = SCRIPTS / script
+    need(exe.exists(), f"{script} not installed at {exe} (make installs python/train)")
     out = subprocess.run(
         [str(exe), *args, "--runs-dir" if script == "circumspect-train" else "--out", str(tmp_path)],
         capture_output=True,
@@ -270,9 +271,8 @@ def test_training_scripts_reject_bad_arguments(tmp_path: Path, script: str, args
 
 
 def test_eval_rejects_a_garbage_checkpoint(tmp_path: Path) -> None:
-    exe = Path(sys.executable).parent / "circumspect-eval"
-    if not exe.exists():
-        pytest.skip("circumspect-eval not installed")
+    exe = SCRIPTS / "circumspect-eval"
+    need(exe.exists(), f"circumspect-eval not installed at {exe} (make installs python/train)")
     bad = tmp_path / "garbage.pt"
     bad.write_bytes(b"garbage\n")
     args = [str(exe), "--checkpoint", str(bad), "--out", str(tmp_path / "out")]

@@ -11,7 +11,18 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
 import circumspect as cs
-from circumspect.gym_env import ActiveVisionEnv
+from circumspect.gym_env import MIN_VISIBLE_PIXELS, ActiveVisionEnv
+
+
+def objects_in_view(batch_env: cs.BatchEnv, renderer: cs.Renderer) -> list[set[int]]:
+    """Per env, the objects with at least MIN_VISIBLE_PIXELS pixels in its current view, counted
+    in a fresh render of that view's instance mask (object `o` has mask value `o + 1`)."""
+    seen = []
+    for scene, view in zip(batch_env.scenes(), batch_env.views(), strict=True):
+        mask = renderer.render(scene, views=[view])["mask"][0]
+        pixels = np.bincount(mask.ravel(), minlength=256)[1 : scene.count + 1]
+        seen.append({o for o in range(scene.count) if pixels[o] >= MIN_VISIBLE_PIXELS})
+    return seen
 
 
 def test_single_env_passes_gymnasium_check_env() -> None:
@@ -19,17 +30,61 @@ def test_single_env_passes_gymnasium_check_env() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the checker's warnings are failures here
         check_env(env.unwrapped, skip_render_check=True)
+    renderer = cs.Renderer()
     obs, info = env.reset(seed=3)
+    env.action_space.seed(3)
     assert env.observation_space.contains(obs)
     assert "count" in info and "exists_answer" in info
+    (seen,) = objects_in_view(env.unwrapped.batch_env, renderer)
     truncated = False
     frames = 1
     while not truncated:
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         assert env.observation_space.contains(obs)
-        assert not terminated and reward >= 0
+        (visible,) = objects_in_view(env.unwrapped.batch_env, renderer)
+        assert not terminated and reward == len(visible - seen)
+        seen |= visible
         frames += 1
     assert frames == 6
+
+
+def test_reward_is_the_number_of_objects_seen_for_the_first_time_in_the_episode() -> None:
+    renderer = cs.Renderer()
+    config = cs.SceneConfig(resolution=48)
+    env = ActiveVisionEnv(config=config, steps=6)
+    actions = [1, 0, 6, 4, 5]  # a ring walk on which seed 6 sees new objects, once two at a time
+    episodes = []
+    for _ in range(2):  # the second episode, of the same seed, starts from nothing seen again
+        env.reset(seed=6)
+        (seen,) = objects_in_view(env.batch_env, renderer)
+        rewards, expected, revisits = [], [], 0
+        for action in actions:
+            _, reward, _, _, _ = env.step(action)
+            (visible,) = objects_in_view(env.batch_env, renderer)
+            rewards.append(reward)
+            expected.append(float(len(visible - seen)))
+            revisits += len(visible & seen)
+            seen |= visible
+        assert rewards == expected
+        episodes.append(rewards)
+    # Not vacuous: new objects came into view twice, two at once, and seen ones were seen again.
+    assert sum(r > 0 for r in episodes[0]) >= 2 and max(episodes[0]) == 2 and revisits > 0
+    assert episodes[0] == episodes[1]
+
+    envs = gymnasium.make_vec(cs.ENV_ID, num_envs=3, config=config, steps=6)
+    batch_env = envs.unwrapped.batch_env
+    envs.reset(seed=6)
+    seen_per_env = objects_in_view(batch_env, renderer)
+    total = np.zeros(3)
+    for step in range(5):
+        _, rewards, _, _, _ = envs.step(np.array([actions[step], 1, 5]))
+        visible_per_env = objects_in_view(batch_env, renderer)
+        expected = [len(v - s) for v, s in zip(visible_per_env, seen_per_env, strict=True)]
+        assert rewards.tolist() == expected, step
+        seen_per_env = [s | v for s, v in zip(seen_per_env, visible_per_env, strict=True)]
+        total += rewards
+    assert total.sum() > 0
+    envs.close()
 
 
 def test_rgb_array_rendering_passes_the_render_check_and_shows_the_current_view() -> None:

@@ -1,5 +1,6 @@
-"""Tests of the per-pair readout, its geometry, the Q targets and the evaluation statistics
-(python/train): each against a hand computation or the simulator's own labels."""
+"""Tests of the per-pair readout, its geometry, the Q targets, the Q loss and ε-greedy acting,
+the evaluation statistics (python/train), each against a hand computation or the simulator's
+own labels; and that every stream's loss falls when the model trains on a fixed batch."""
 
 from __future__ import annotations
 
@@ -22,18 +23,21 @@ import torch  # noqa: E402
 
 import circumspect as cs  # noqa: E402
 from circumspect_train import evaluate, rl, stats, streams  # noqa: E402
-from circumspect_train.envs import frame_input, make_env, rig_for, visit  # noqa: E402
+from circumspect_train.envs import DEFAULT_ACTIONS, frame_input, make_env, rig_for, visit  # noqa: E402
 from circumspect_train.geometry import Motion, Rig  # noqa: E402
 from circumspect_train.model import (  # noqa: E402
     NUM_COLOURS,
     NUM_PAIRS,
+    FrameInput,
     HeadOutputs,
+    ModelConfig,
     ModelState,
     SceneModel,
+    StepOutput,
     model_config,
 )
 from circumspect_train.perception import FramePairs, PairMemory, PairState  # noqa: E402
-from circumspect_train.train import peek_advantages  # noqa: E402
+from circumspect_train.train import Args, exists_weight, parameter_groups, peek_advantages, run_episode  # noqa: E402
 
 CPU = torch.device("cpu")
 
@@ -42,6 +46,14 @@ def small_env(setup: str = "occluder", num_envs: int = 4, **config: object) -> c
     scene_config = cs.SceneConfig(setup=setup, resolution=(48, 48), **config)  # type: ignore[arg-type]
     actions = (-5, -2, -1, 0, 1, 2, 5) if not config.get("elevations_deg") else ((1, 0), (0, 1), (-3, -1), (5, 1))
     return cs.BatchEnv(num_envs, config=scene_config, steps=8, actions=actions, seed=3)
+
+
+def tiny_small_config(env: cs.BatchEnv) -> ModelConfig:
+    """The ``small`` preset (per-pair readout, pair memory, dueling Q head) at a tiny width."""
+    return model_config(
+        "small", resolution=env.config.resolution, n_actions=env.n_actions, cnn_channels=(4, 4, 8, 8, 8),
+        lstm_hidden=16, fc_width=16, embedding=16, head_hidden=16, dense_channels=8, dense_hidden=8,
+    )  # fmt: skip
 
 
 # --- geometry ------------------------------------------------------------------------
@@ -259,10 +271,7 @@ def test_advantage_targets_equal_a_hand_computation() -> None:
 def test_peek_targets_are_each_action_s_next_delta_below_the_mean() -> None:
     torch.manual_seed(0)
     env = small_env(num_envs=3)
-    config = model_config(
-        "small", resolution=(48, 48), n_actions=env.n_actions, cnn_channels=(4, 4, 8, 8, 8), lstm_hidden=16,
-        fc_width=16, embedding=16, head_hidden=16, dense_channels=8, dense_hidden=8,
-    )  # fmt: skip
+    config = tiny_small_config(env)
     model = SceneModel(config).eval()  # running batchnorm statistics: rows do not interact
     rig = rig_for(config, env, CPU)
     obs, labels = env.reset(seed=4)
@@ -284,6 +293,173 @@ def test_peek_targets_are_each_action_s_next_delta_below_the_mean() -> None:
     torch.testing.assert_close(got, manual_t.mean(dim=1, keepdim=True) - manual_t, atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(got.sum(dim=1), torch.zeros(3), atol=1e-4, rtol=0)
     assert isinstance(state, ModelState) and isinstance(state.pairs, PairState)
+
+
+class RecordingNet(torch.nn.Module):
+    """The model as ``run_episode`` calls it to act, keeping every frame's Q [B, A] (with its graph)."""
+
+    def __init__(self, model: SceneModel) -> None:
+        super().__init__()
+        self.model = model
+        self.q: list[torch.Tensor] = []
+
+    def forward(self, frame: FrameInput, state: ModelState | None) -> tuple[StepOutput, ModelState]:
+        out, state = self.model(frame, state)
+        out.q.retain_grad()
+        self.q.append(out.q)
+        return out, state
+
+
+class RecordingEnv:
+    """A ``BatchEnv`` that keeps the actions it is stepped with."""
+
+    def __init__(self, env: cs.BatchEnv) -> None:
+        self.env = env
+        self.taken: list[np.ndarray] = []
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self.env, name)
+
+    def step(self, actions: np.ndarray) -> object:
+        self.taken.append(np.array(actions, copy=True))
+        return self.env.step(actions)
+
+
+@pytest.mark.parametrize("target", ["mc", "advantage"])
+def test_q_loss_at_the_taken_actions_equals_a_hand_computation(target: str) -> None:
+    torch.manual_seed(0)
+    steps, batch, gamma = 4, 3, 0.9
+    env = cs.BatchEnv(batch, config=cs.SceneConfig(setup="plain", resolution=(32, 32)), steps=steps, seed=3)
+    config = tiny_small_config(env)
+    model = SceneModel(config).train()
+    net, recorded = RecordingNet(model), RecordingEnv(env)
+    timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0}
+    episode = run_episode(
+        net, model, [recorded], [env.reset(seed=8)], 0.5, torch.Generator().manual_seed(4), CPU, timer,
+        rig=rig_for(config, env, CPU),
+    )  # fmt: skip
+    assert len(net.q) == steps and len(recorded.taken) == steps - 1
+    n_actions = env.n_actions
+    # What the env was stepped with is what Q is read at: Q_i[b, u_i[b]], one by one.
+    taken = [[net.q[i][b, int(recorded.taken[i][b])].item() for i in range(steps - 1)] for b in range(batch)]
+    assert episode.q_taken.tolist() == taken
+    # ε = 0.5 over 9 draws: some actions are not the argmax, so reading Q there is checked too.
+    greedy = [net.q[i].argmax(dim=1).tolist() for i in range(steps - 1)]
+    assert any(int(recorded.taken[i][b]) != greedy[i][b] for i in range(steps - 1) for b in range(batch))
+    # The targets by hand: r_i = δ_i − δ_{i+1}, G_i = Σ_t γ^t r_{i+t}; less the batch mean.
+    deltas = episode.deltas.detach().T.double().tolist()  # [B][T]
+    rewards = [[d[i] - d[i + 1] for i in range(steps - 1)] for d in deltas]
+    returns = [[sum(gamma**t * r[i + t] for t in range(steps - 1 - i)) for i in range(steps - 1)] for r in rewards]
+    if target == "advantage":
+        means = [sum(returns[b][i] for b in range(batch)) / batch for i in range(steps - 1)]
+        returns = [[returns[b][i] - means[i] for i in range(steps - 1)] for b in range(batch)]
+    count = batch * (steps - 1)
+    hand = sum((taken[b][i] - returns[b][i]) ** 2 for b in range(batch) for i in range(steps - 1)) / count
+    # The training loop's own expression (train.train) for this target.
+    g = torch.as_tensor(rl.q_targets(episode.deltas.detach().T.numpy(), gamma))
+    loss = rl.q_loss(episode.q_taken, rl.advantage_targets(g) if target == "advantage" else g)
+    assert loss.item() == pytest.approx(hand, rel=1e-5)
+    # Its gradient reaches Q only at the taken actions: 2 (Q − G) / (B·(T−1)) there, 0 elsewhere.
+    loss.backward()
+    for i in range(steps - 1):
+        want = torch.zeros(batch, n_actions)
+        for b in range(batch):
+            want[b, int(recorded.taken[i][b])] = 2 * (taken[b][i] - returns[b][i]) / count
+        torch.testing.assert_close(net.q[i].grad, want, atol=1e-6, rtol=1e-4)
+    assert net.q[steps - 1].grad is None  # no action follows the last frame
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.25, 1.0])
+def test_epsilon_greedy_picks_the_argmax_with_one_minus_eps_plus_eps_over_the_actions(eps: float) -> None:
+    draws, n_actions = 20_000, len(DEFAULT_ACTIONS)
+    q = torch.randn(draws, n_actions, generator=torch.Generator().manual_seed(1))  # a new argmax per row
+    greedy = q.argmax(dim=1)
+    picked = rl.epsilon_greedy(q, eps, torch.Generator().manual_seed(2))
+    assert picked.shape == (draws,) and picked.dtype == torch.int64
+
+    def within_binomial(hits: int, n: int, p: float) -> None:
+        # 5 standard deviations of Binomial(n, p); where p is 0 or 1 the count must be exact.
+        sd = math.sqrt(n * p * (1 - p))
+        assert abs(hits - n * p) <= 5 * sd, (hits, n, p, sd)
+
+    within_binomial(int((picked == greedy).sum()), draws, 1 - eps + eps / n_actions)
+    for a in range(n_actions):  # every other action: ε/|U| of the rows where it is not the argmax
+        others = greedy != a
+        within_binomial(int((picked[others] == a).sum()), int(others.sum()), eps / n_actions)
+
+
+# --- learning on a fixed batch -------------------------------------------------------------
+
+FIXED_BATCH_STEPS = 80
+"""Adam steps of :func:`fixed_batch_losses`: about 2 s on one CPU thread."""
+
+LOSS_FALLS_BELOW = {
+    "enumerate": 0.5,
+    "count": 0.4,
+    "exists": 0.85,
+    "locate": 0.5,
+    "on_top": 0.35,
+    "below_shape": 0.3,
+    "screen": 0.6,
+    "dense": 0.8,
+}
+"""After FIXED_BATCH_STEPS steps each loss is below this fraction of its first value. Measured
+fractions, at the test's torch seed 0 and (worst of) seeds 1 to 4: enumerate 0.24 (0.36),
+count 0.14 (0.22), exists 0.63 (0.72), locate 0.33 (0.33), on_top 0.17 (0.19), below_shape
+0.06 (0.19), screen 0.37 (0.37), dense 0.58 (0.58). exists falls least: half of it is one
+question per env, and its pair logits are the pair memory's, which enumerate trains too."""
+
+
+@pytest.fixture(scope="module")
+def fixed_batch_losses() -> dict[str, list[float]]:
+    """Each stream's batch-mean loss (and the dense loss) at every step of training the tiny
+    ``small`` model, with the training's own optimizer groups and supervised loss, on one fixed
+    frame of four occluder scenes."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        env = cs.BatchEnv(4, config=cs.SceneConfig(setup="occluder", resolution=(32, 32)), steps=2, seed=3)
+        obs, labels = env.reset(seed=5)
+        torch.manual_seed(0)
+        config = tiny_small_config(env)
+        model = SceneModel(config).train()
+        rig = rig_for(config, env, CPU)
+        frame = frame_input(obs, labels, None, rig, config.depth_scale_m, CPU, visit(None, labels, rig))
+        lab = streams.frame_labels(labels, config.resolution, CPU, obs["mask"])
+        args = Args()
+        optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr)
+        w_exists = exists_weight(args, config)
+        history: dict[str, list[float]] = {}
+        for step in range(FIXED_BATCH_STEPS + 1):
+            out, _ = model.step(frame, None)
+            losses = streams.stream_losses(model.heads(out.embedding, lab.queries, out.pairs), lab)
+            losses["dense"] = streams.dense_loss(out.dense, lab)
+            for name, value in losses.items():
+                history.setdefault(name, []).append(value.mean().item())
+            if step == FIXED_BATCH_STEPS:
+                break
+            dense = losses.pop("dense")
+            # train.train's supervised loss: mean δ, exists weighted, plus the dense loss
+            supervised = streams.delta(losses).mean() + (w_exists - 1.0) * losses["exists"].mean()
+            supervised = supervised + args.dense_weight * dense.mean()
+            optimizer.zero_grad(set_to_none=True)
+            supervised.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
+            optimizer.step()
+        return history
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_fixed_batch_trains_every_stream_and_the_dense_loss(fixed_batch_losses: dict[str, list[float]]) -> None:
+    assert set(fixed_batch_losses) == {*streams.STREAMS, "dense"} == set(LOSS_FALLS_BELOW)
+
+
+@pytest.mark.parametrize("stream", list(LOSS_FALLS_BELOW))
+def test_each_stream_s_loss_falls_on_a_fixed_batch(stream: str, fixed_batch_losses: dict[str, list[float]]) -> None:
+    first, last = fixed_batch_losses[stream][0], fixed_batch_losses[stream][-1]
+    assert math.isfinite(first) and first > 0
+    assert last < LOSS_FALLS_BELOW[stream] * first, (stream, first, last, last / first)
 
 
 # --- statistics ------------------------------------------------------------------------
@@ -334,8 +510,8 @@ def test_holm_steps_down() -> None:
 
 
 def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
-    """episodes.csv holds T rows per policy and episode, S in [0, 1], and the random policy's
-    rows are the mean of its seeds' own runs on the same episodes."""
+    """episodes.csv holds T rows per policy and episode, each policy's S and δ of its own run on
+    the same episodes (the random policy's: the mean of its seeds' runs), which eval.json sums up."""
     runs = tmp_path / "runs"
     tiny = ["--cnn-channels", "4", "4", "8", "8", "8", "--lstm-hidden", "16", "--fc-width", "16",
             "--embedding", "16", "--head-hidden", "16", "--decoder-hidden", "16"]  # fmt: skip
@@ -351,7 +527,8 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
     out = tmp_path / "eval"
     evaluate.evaluate(
         evaluate.EvalArgs(checkpoint=str(runs / "t" / "checkpoint.pt"), out=str(out), episodes=4, num_envs=2,
-                          random_seeds=3, trajectories=2, threads=1, progress=False, replicates=200)
+                          random_seeds=3, trajectories=2, threads=1, progress=False, replicates=200,
+                          tau=math.inf)
     )  # fmt: skip
     with (out / "episodes.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -364,7 +541,8 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
         assert sorted((int(r["episode"]), int(r["frame"])) for r in policy_rows) == [
             (e, f) for e in range(4) for f in (1, 2, 3)
         ]
-        assert all(0.0 <= float(r["success"]) <= 1.0 and float(r["delta"]) > 0 for r in policy_rows)
+    # S at τ = ∞ (shape and colour only): after two updates some episodes find an object
+    assert any(float(r["success"]) > 0 for r in rows)
     results = json.loads((out / "eval.json").read_text())
     assert set(results["comparisons"]) == set(evaluate.POLICIES) - {"greedy"}
     assert "holm" in results["comparisons"]["static+5"]["success_early"]
@@ -372,7 +550,8 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
     assert hist == [[0, 0, 0, 0, 0, 4, 0]] * 2  # action index 5 is +2, every episode, both moves
     for name in ("success.png", "delta.png", "trajectories.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # The random rows: the mean of three seeded runs on the same episodes.
+    # Every policy's rows are what it scores when run again on the same episodes (the random
+    # policy's: the mean of its three seeds), and eval.json's per-frame means are their means.
     from circumspect_train import checkpoint
 
     payload = checkpoint.load(runs / "t" / "checkpoint.pt")
@@ -380,12 +559,18 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
     checkpoint.load_model_state(model, payload, runs / "t" / "checkpoint.pt")
     eval_env = make_env(setup="plain", num_envs=2, steps=3, resolution=32, min_objects=3, max_objects=6, seed=0,
                         split="test")  # fmt: skip
-    deltas = [
-        evaluate.evaluate_policy(model, eval_env, "random", 2, 0, 0.1, CPU, False, policy_seed=k)["delta"]
-        for k in range(3)
-    ]
-    got = np.array([[float(r["delta"]) for r in by_policy["random"] if int(r["episode"]) == e] for e in range(4)])
-    np.testing.assert_allclose(got, np.mean(deltas, axis=0), rtol=1e-5)
+    deltas = []
+    for policy in evaluate.POLICIES:
+        runs_again = [
+            evaluate.evaluate_policy(model, eval_env, policy, 2, 0, math.inf, CPU, False, policy_seed=k)
+            for k in range(3 if policy == "random" else 1)
+        ]
+        for key, summary in (("success", "success_rate"), ("delta", "delta")):
+            got = np.array([[float(r[key]) for r in by_policy[policy] if int(r["episode"]) == e] for e in range(4)])
+            np.testing.assert_allclose(got, np.mean([r[key] for r in runs_again], axis=0), rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(results["policies"][policy][summary], got.mean(axis=0), rtol=1e-5, atol=1e-6)
+        if policy == "random":
+            deltas = [r["delta"] for r in runs_again]
     assert not np.allclose(deltas[0], deltas[1])  # the seeds did act differently
 
 

@@ -15,9 +15,9 @@ import sys
 import textwrap
 
 import pytest
+from needs import need
 
 HAS_TRITON = importlib.util.find_spec("triton") is not None
-IN_CI = os.environ.get("CI", "").lower() in {"1", "true", "yes"}
 
 ENV = "env = cs.BatchEnv(4, config=cs.SceneConfig(resolution=32), steps=3{b}); env.reset(seed=0); env.step([1] * 4)"
 OPTIMIZER = "opt = torch.optim.Adam(torch.nn.Linear(4, 4).parameters()); opt.step()"
@@ -64,10 +64,7 @@ def _script(case: str, backend: str) -> str:
 
 
 def _require_triton() -> None:
-    if not HAS_TRITON:
-        if IN_CI:
-            pytest.fail("triton is not installed; CI installs torch with triton, so this case must run there")
-        pytest.skip("triton is not installed: the clash it guards against cannot happen here")
+    need(HAS_TRITON, "triton is not installed: the clash it guards against cannot happen here")
 
 
 @pytest.mark.parametrize(("case", "backend"), PAIRS)

@@ -18,8 +18,10 @@ TRAIN_SRC = ROOT / "python" / "train"
 if str(TRAIN_SRC) not in sys.path:
     sys.path.insert(0, str(TRAIN_SRC))
 
-cs = pytest.importorskip("circumspect")
-torch = pytest.importorskip("torch")
+from needs import need_module  # noqa: E402
+
+cs = need_module("circumspect")
+torch = need_module("torch")
 
 from circumspect_train import checkpoint, rl, streams  # noqa: E402
 from circumspect_train.model import (  # noqa: E402
@@ -181,8 +183,17 @@ def test_exists_head_answers_the_query_from_its_pair_score() -> None:
     index = query[:, 0] * NUM_COLOURS + query[:, 1]
     assert torch.equal(out.exists, out.exists_pairs[torch.arange(10), index])
     assert torch.allclose(model.exists_head(s, query), out.exists)
-    # Different pairs get different scores: the query matters.
-    assert out.exists_pairs.std(dim=1).min() > 0
+    # The answer is the queried pair's score and no other pair's: every pair of a row has a
+    # score of its own, so the equality above names the one pair it was read from.
+    for b in range(10):
+        assert (out.exists_pairs[b] == out.exists[b]).sum() == 1
+        assert out.exists_pairs[b].unique().numel() == NUM_PAIRS
+    # Another colour, or another shape, of the same scene: another answer, that pair's score.
+    sizes = torch.tensor([NUM_SHAPES, NUM_COLOURS])
+    for other in ((query + torch.tensor([0, 1])) % sizes, (query + torch.tensor([1, 0])) % sizes):
+        answer = model.exists_head(s, other)
+        torch.testing.assert_close(answer, out.exists_pairs[torch.arange(10), other[:, 0] * NUM_COLOURS + other[:, 1]])
+        assert (answer != out.exists).all()
 
 
 # --- enumerate stream ----------------------------------------------------------------
@@ -266,7 +277,7 @@ def test_enumerate_loss_is_invariant_to_ground_truth_order() -> None:
 
 
 def test_enumerate_matching_minimises_total_distance() -> None:
-    scipy_optimize = pytest.importorskip("scipy.optimize")
+    scipy_optimize = need_module("scipy.optimize")
     rng = np.random.default_rng(11)
     out, labels = random_frame(rng, batch=8, m=6)
     lab = frame_labels_from(labels)
@@ -306,19 +317,50 @@ def test_enumerate_loss_is_low_for_a_perfect_answer_in_any_slot_order() -> None:
     )
     loss = streams.enumerate_loss(perfect, frame_labels_from(labels))
     assert loss.max().item() < 1e-6
-    assert streams.enumerate_loss(out, frame_labels_from(labels)).min().item() > 1.0
+    # The random answer's loss, by hand: its first G slots paired with the G objects at least
+    # total distance, the mean over pairs of CE(shape) + CE(colour) + L1(xyz), plus the mean
+    # BCE of the continue flags against "slot k < G".
+    scipy_optimize = need_module("scipy.optimize")
+    ce = torch.nn.functional.cross_entropy
+    bce = torch.nn.functional.binary_cross_entropy_with_logits
+    got = streams.enumerate_loss(out, frame_labels_from(labels))
+    for b in range(3):
+        g = int(labels["count"][b])
+        true = torch.as_tensor(labels["object_position"][b, :g])
+        cost = torch.cdist(out.enum_position[b, :g], true).numpy()
+        slots, objects = scipy_optimize.linear_sum_assignment(cost)
+        pairs = 0.0
+        for k, j in zip(slots, objects, strict=True):
+            pairs += ce(out.enum_shape[b, k], torch.tensor(int(labels["object_shape"][b, j]))).item()
+            pairs += ce(out.enum_colour[b, k], torch.tensor(int(labels["object_colour"][b, j]))).item()
+            pairs += (out.enum_position[b, k] - true[j]).abs().sum().item()
+        flags = bce(out.enum_continue[b], (torch.arange(6) < g).float()).item()
+        assert got[b].item() == pytest.approx(pairs / g + flags, rel=1e-5), b
 
 
 def test_evaluation_batchnorm_uses_batch_statistics_and_keeps_running_ones() -> None:
+    torch.manual_seed(0)
     model = SceneModel(model_config("small-paper", resolution=(32, 32), cnn_channels=(4, 4, 8, 8, 8)))
     model.eval()
     model.use_batch_statistics()
     before = {k: v.clone() for k, v in model.state_dict().items() if "running" in k}
     frame = FrameInput(torch.rand(4, 4, 32, 32) * 5.0)
+    last_bn = model.embed[-1]
+    assert isinstance(last_bn, torch.nn.BatchNorm1d)
+    seen: dict[str, torch.Tensor] = {}
+    hook = last_bn.register_forward_hook(lambda module, args, out: seen.update(x=args[0]))
     with torch.no_grad():
         s = model.step(frame, None)[0].embedding
-    # the last batchnorm normalises over the batch: zero mean, unit variance per feature
+    hook.remove()
+    # The last batchnorm normalises over the batch: per feature, zero mean and unit variance up
+    # to its ε. (x − mean) / √(v + ε), v the biased batch variance of its input x, has variance
+    # v / (v + ε) (weight 1, bias 0 as initialised); the untrained layers before it leave some
+    # features with v near ε. With the running statistics instead (mean 0, variance 1) s would
+    # be about x, of variance v.
+    v = seen["x"].var(dim=0, unbiased=False)
     torch.testing.assert_close(s.mean(dim=0), torch.zeros(s.shape[1]), atol=1e-4, rtol=0)
+    torch.testing.assert_close(s.var(dim=0, unbiased=False), v / (v + last_bn.eps), atol=1e-4, rtol=1e-3)
+    assert (v / (v + last_bn.eps) > 0.9).sum() >= s.shape[1] // 4  # not all near ε: unit variance is tested
     for key, value in model.state_dict().items():
         if "running" in key:
             torch.testing.assert_close(value, before[key], rtol=0, atol=0)
@@ -365,17 +407,29 @@ def test_train_then_eval_smoke(tmp_path: Path) -> None:
     assert [row[1] for row in rows[1:5]] == ["0.1", "0.2", "0.3", "inf"]
     values = np.array([[float(v) for v in row[2:]] for row in rows[1:]])
     assert values.shape == (6 * 4, STEPS)
-    assert ((values >= 0.0) & (values <= 1.0)).all()
     # A looser tolerance can only accept more: S grows with τ.
     assert (np.diff(values.reshape(6, 4, STEPS), axis=1) >= -1e-9).all()
     results = json.loads((out / "eval.json").read_text())
     assert results["episodes"] == 2
-    for res in results["policies"].values():
-        assert len(res["success_rate"]) == STEPS
+    for k, (policy, res) in enumerate(results["policies"].items()):
+        assert policy == policies[k]
+        # success.csv is eval.json's S per τ (4 decimals); at τ = 0.1 (--tau) it is the S reported
+        expected = np.array([res["success_at"][tau] for tau in ("0.1", "0.2", "0.3", "inf")])
+        np.testing.assert_allclose(values[4 * k : 4 * k + 4], expected, rtol=0, atol=5e-5)
+        np.testing.assert_allclose(res["success_rate"], expected[0], rtol=0, atol=1e-12)
+        # right or wrong in each of 2 episodes (the random policy: of 2 episodes × 3 seeds)
+        runs = 2 * (3 if policy == "random" else 1)
         for name in ("count_acc", "exists_acc", "on_top_acc", "below_shape_acc"):
             acc = np.array(res["streams"][name])
             assert acc.shape == (STEPS,)
-            assert ((acc >= 0) & (acc <= 1)).all()
+            np.testing.assert_allclose(acc * runs, np.round(acc * runs), rtol=0, atol=1e-9, err_msg=name)
+        # Frame 1 is the same scenes from the same start views under every policy.
+        first = results["policies"]["greedy"]
+        for tau, values_at in res["success_at"].items():
+            assert values_at[0] == pytest.approx(first["success_at"][tau][0], rel=1e-9)
+        assert res["delta"][0] == pytest.approx(first["delta"][0], rel=1e-6)
+        for name, values_of in res["streams"].items():
+            assert values_of[0] == pytest.approx(first["streams"][name][0], rel=1e-6, nan_ok=True), name
         assert np.all(np.array(res["delta"]) > 0)
     hist = np.array(results["policies"]["static+2"]["action_histogram_per_frame"])
     assert hist.shape == (STEPS - 1, 7) and (hist[:, 5] == 2).all() and hist.sum() == 2 * (STEPS - 1)
