@@ -8,5 +8,6 @@
 
 mod dataset;
 mod episode;
+mod labels;
 mod render;
 mod scene;

@@ -29,7 +29,8 @@ fn shared_renderer() -> &'static Mutex<Renderer> {
     })
 }
 
-fn render(intrinsics: &Intrinsics, requests: &[RenderRequest<'_>]) -> Frames {
+/// Render on the shared renderer (also used by the label tests).
+pub(crate) fn render(intrinsics: &Intrinsics, requests: &[RenderRequest<'_>]) -> Frames {
     let mut renderer = shared_renderer()
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -259,6 +260,65 @@ fn render_matches_parry_ray_casts_in_depth_mask_and_shading() {
     );
 }
 
+#[test]
+fn ground_and_occluder_depth_match_parry_ray_casts() {
+    // Planar surfaces: the rasteriser interpolates camera z (clip w) exactly along a plane,
+    // so the rendered depth is the ray-cast depth up to f32 rounding (~1e-6 relative at
+    // depths of at most ~5 m, about 5 µm). 0.5 mm leaves room for that and is far below
+    // what a misplaced plane or box gives (the tessellated objects' 1 cm does not apply).
+    const PLANAR_DEPTH_TOL_M: f32 = 0.0005;
+    let (mut ground, mut ground_ok, mut occluder, mut occluder_ok) = (0, 0, 0, 0);
+    let mut worst_m: f32 = 0.0;
+    for (config, scene) in scenes()
+        .into_iter()
+        .filter(|(c, _)| c.setup == Setup::Occluder)
+    {
+        let k = CameraRig::from_config(&config).intrinsics;
+        let poses = poses(&config);
+        let frames = render(&k, &requests_for(&scene, &poses));
+        let (w, h) = (k.width as usize, k.height as usize);
+        for (v, &pose) in poses.iter().enumerate() {
+            let view = frames.view(v).unwrap();
+            for y in 0..h {
+                for x in 0..w {
+                    let uv = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
+                    let Ok(Some(hit)) = reference_hit(&scene, &k, pose, uv) else {
+                        continue;
+                    };
+                    let i = y * w + x;
+                    // Where the rendered label is the reference's away from any silhouette
+                    // (the label test above covers the boundaries).
+                    if view.mask[i] != hit.label || near_silhouette(view.mask, w, h, x, y) {
+                        continue;
+                    }
+                    let error = (view.depth_m[i] - hit.depth_m).abs();
+                    let ok = usize::from(error <= PLANAR_DEPTH_TOL_M);
+                    let (n, n_ok) = match hit.label {
+                        MASK_GROUND => (&mut ground, &mut ground_ok),
+                        MASK_OCCLUDER => (&mut occluder, &mut occluder_ok),
+                        _ => continue,
+                    };
+                    *n += 1;
+                    *n_ok += ok;
+                    worst_m = worst_m.max(error);
+                }
+            }
+        }
+    }
+    eprintln!(
+        "planar depth: ground {ground_ok}/{ground}, occluder {occluder_ok}/{occluder}, worst {worst_m} m"
+    );
+    assert!(
+        ground > 10_000 && occluder > 1_000,
+        "too few pixels sampled"
+    );
+    assert_eq!(ground_ok, ground, "ground depth off by up to {worst_m} m");
+    assert_eq!(
+        occluder_ok, occluder,
+        "occluder depth off by up to {worst_m} m"
+    );
+}
+
 fn requests_for<'a>(scene: &'a Scene, poses: &[Mat4]) -> Vec<RenderRequest<'a>> {
     poses
         .iter()
@@ -297,20 +357,36 @@ fn same_input_gives_identical_bytes_on_same_and_fresh_renderer() {
 
 #[test]
 fn software_adapters_draw_on_one_lane_per_core() {
-    if std::env::var(LANES_ENV).is_ok() {
-        eprintln!("skipped: {LANES_ENV} is set, so the lane count is the user's");
-        return;
-    }
     let renderer = shared_renderer()
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
     let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
-    let expected = if renderer.adapter_info().software {
+    // A lane count set by the user is what the renderer opens (it accepted the value).
+    let expected = if let Ok(value) = std::env::var(LANES_ENV) {
+        value.trim().parse().unwrap()
+    } else if renderer.adapter_info().software {
         cores.min(MAX_LANES)
     } else {
         1
     };
     assert_eq!(renderer.lanes(), expected);
+}
+
+/// Whether this is a CI run (`CI` set to 1, true or yes), where both backends are
+/// installed (Vulkan on lavapipe, GL on llvmpipe).
+fn in_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| {
+        ["1", "true", "yes"]
+            .iter()
+            .any(|yes| v.trim().eq_ignore_ascii_case(yes))
+    })
+}
+
+/// For a test that cannot run here: a failure in CI (what it needs is installed there, so
+/// its absence is a fault), otherwise a note on stderr saying why it was skipped.
+fn skip_outside_ci(test: &str, reason: &str) {
+    assert!(!in_ci(), "{test} cannot run in CI: {reason}");
+    eprintln!("SKIPPED {test}: {reason}");
 }
 
 /// With more than one lane (a software adapter on a multi-core machine) the 40 views below
@@ -405,10 +481,13 @@ fn vulkan_and_gl_give_the_same_images() {
     let (mut vulkan, mut gl) = match (vulkan, gl) {
         (Ok(v), Ok(g)) => (v, g),
         (v, g) => {
-            eprintln!(
-                "SKIPPED vulkan_and_gl_give_the_same_images: need both backends; vulkan: {}, gl: {}",
-                v.map_or_else(|e| e.to_string(), |r| r.adapter_info().name.clone()),
-                g.map_or_else(|e| e.to_string(), |r| r.adapter_info().name.clone())
+            skip_outside_ci(
+                "vulkan_and_gl_give_the_same_images",
+                &format!(
+                    "needs both backends; vulkan: {}, gl: {}",
+                    v.map_or_else(|e| e.to_string(), |r| r.adapter_info().name.clone()),
+                    g.map_or_else(|e| e.to_string(), |r| r.adapter_info().name.clone())
+                ),
             );
             return;
         }
