@@ -40,7 +40,7 @@ import torch
 from tqdm import tqdm
 
 import circumspect as cs
-from circumspect_train import checkpoint, stats, streams
+from circumspect_train import checkpoint, output_lock, stats, streams
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import frame_input, make_env, peek_next_delta, pick_device, rig_for, visit
 from circumspect_train.geometry import Rig
@@ -350,9 +350,16 @@ def format_table(results: dict[str, Any]) -> str:
 
 
 def evaluate(args: EvalArgs) -> dict[str, Any]:
-    """Evaluate every policy of ``args`` and write the outputs; returns the results dict."""
+    """Evaluate every policy of ``args`` and write the outputs; returns the results dict. One
+    evaluation at a time writes to an ``--out`` directory (a second one fails at once)."""
     if args.random_seeds < 1:
         raise ValueError(f"random_seeds must be at least 1, got {args.random_seeds}")
+    with output_lock.exclusive(Path(args.out), "circumspect-eval"):
+        return _evaluate(args)
+
+
+def _evaluate(args: EvalArgs) -> dict[str, Any]:
+    """:func:`evaluate` once ``args.out`` is this process's to write."""
     torch.set_num_threads(args.threads)
     device = pick_device(args.device)
     ckpt_path = Path(args.checkpoint)

@@ -32,7 +32,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import circumspect as cs
-from circumspect_train import checkpoint, rl, streams
+from circumspect_train import checkpoint, output_lock, rl, streams
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import frame_input, make_env, peek_next_delta, pick_device, rig_for, scene_seed, visit
 from circumspect_train.geometry import Rig
@@ -449,6 +449,14 @@ def train(args: Args) -> Path:
     torch.set_num_threads(args.threads)
     name = run_name(args)
     run_dir = Path(args.runs_dir) / name
+    if not ranks.is_main:
+        return _train(args, ranks, device, run_dir)
+    with output_lock.exclusive(run_dir, "circumspect-train run"):  # one writer per run directory
+        return _train(args, ranks, device, run_dir)
+
+
+def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path:
+    """:func:`train` once the run directory is this process's to write."""
     ckpt_path = run_dir / "checkpoint.pt"
     metrics_path = run_dir / "metrics.jsonl"
 
@@ -560,7 +568,7 @@ def train(args: Args) -> Path:
         initial=start_update,
         total=args.updates,
         disable=not (args.progress and ranks.is_main),
-        desc=name,
+        desc=run_dir.name,
         dynamic_ncols=True,
     )
     update = start_update

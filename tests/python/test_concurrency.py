@@ -1,0 +1,158 @@
+"""One writer per output: two dumps into one directory, two training runs under one name,
+two evaluations into one `--out`. The second writer fails at once, naming the directory and
+the process that holds it; the first is unharmed; a SIGKILLed writer leaves no stale lock."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from needs import need
+
+ROOT = Path(__file__).resolve().parents[2]
+BINARY = ROOT / "target" / "release" / "circumspect"
+TRAIN_SRC = ROOT / "python" / "train"
+if str(TRAIN_SRC) not in sys.path:
+    sys.path.insert(0, str(TRAIN_SRC))
+
+from circumspect_train import output_lock  # noqa: E402
+from circumspect_train.evaluate import main as eval_main  # noqa: E402
+
+DUMP = ["dump", "--setup", "plain", "--resolution", "64", "--scenes", "48", "--shard-size", "6", "--seed", "3"]
+TINY_TRAIN = [
+    "--resolution", "32", "--num-envs", "2", "--steps", "3", "--threads", "1", "--no-progress",
+    "--cnn-channels", "4", "4", "8", "8", "8", "--lstm-hidden", "16", "--fc-width", "16", "--embedding", "16",
+    "--head-hidden", "16", "--decoder-hidden", "16", "--seed", "5", "--checkpoint-every", "1",
+]  # fmt: skip
+
+
+def holds_lock(pid: int, path: Path) -> bool:
+    """Whether process `pid` holds a flock on `path` (from /proc/locks)."""
+    if not path.exists():
+        return False
+    inode = str(path.stat().st_ino)
+    for line in Path("/proc/locks").read_text().splitlines():
+        f = line.split()
+        if len(f) > 5 and f[1] == "FLOCK" and f[4] == str(pid) and f[5].rsplit(":", 1)[-1] == inode:
+            return True
+    return False
+
+
+def wait_for_lock(proc: subprocess.Popen[str], path: Path, timeout: float = 60) -> None:
+    t0 = time.monotonic()
+    while not holds_lock(proc.pid, path):
+        assert proc.poll() is None, f"exited {proc.returncode} before taking the lock: {proc.communicate()}"
+        assert time.monotonic() - t0 < timeout, "never took the lock"
+        time.sleep(0.005)
+
+
+def digests(d: Path) -> dict[str, str]:
+    """sha256 of every data file (shards and manifest; not the empty lock file)."""
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.iterdir()) if p.name != ".dump.lock"}
+
+
+@pytest.fixture(scope="module")
+def undisturbed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    need(BINARY.exists(), f"{BINARY} not built (make py-test builds it)")
+    out = tmp_path_factory.mktemp("undisturbed")
+    done = subprocess.run([str(BINARY), *DUMP, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return digests(out)
+
+
+def test_a_second_dump_into_the_same_directory_is_refused_and_the_first_is_unharmed(
+    tmp_path: Path, undisturbed: dict[str, str]
+) -> None:
+    out = tmp_path / "ds"
+    first = subprocess.Popen([str(BINARY), *DUMP, "--out", str(out)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    wait_for_lock(first, out / ".dump.lock")
+    second = subprocess.run([str(BINARY), *DUMP, "--out", str(out)], capture_output=True, text=True, timeout=60)
+    still_running = first.poll() is None
+    _, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    assert still_running, "the first dump finished before the second was refused: the test raced nothing"
+    assert second.returncode == 2
+    assert f"--out {out}: another `circumspect dump` (process {first.pid}) is writing" in second.stderr
+    assert digests(out) == undisturbed
+
+
+def test_a_dump_killed_while_another_waits_releases_the_lock_and_resumes(
+    tmp_path: Path, undisturbed: dict[str, str]
+) -> None:
+    out = tmp_path / "ds"
+    first = subprocess.Popen([str(BINARY), *DUMP, "--out", str(out)], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)  # fmt: skip
+    wait_for_lock(first, out / ".dump.lock")  # type: ignore[arg-type]
+    refused = subprocess.run([str(BINARY), *DUMP, "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "is writing to this directory" in refused.stderr
+    time.sleep(0.3)  # into the dump's shards
+    first.send_signal(signal.SIGKILL)
+    assert first.wait() == -signal.SIGKILL
+    resumed = subprocess.run([str(BINARY), *DUMP, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert digests(out) == undisturbed
+
+
+def train_cmd(runs: Path, updates: int) -> list[str]:
+    return [sys.executable, "-m", "circumspect_train.train", "--runs-dir", str(runs), "--run-name", "shared",
+            "--updates", str(updates), *TINY_TRAIN]  # fmt: skip
+
+
+def test_a_second_training_run_under_the_same_name_is_refused_and_the_first_is_unharmed(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(TRAIN_SRC), os.environ.get("PYTHONPATH")]))}
+    reference = subprocess.run(train_cmd(tmp_path / "reference", 12), capture_output=True, text=True, env=env,
+                               timeout=600)  # fmt: skip
+    assert reference.returncode == 0, reference.stderr
+    runs = tmp_path / "runs"
+    first = subprocess.Popen(train_cmd(runs, 12), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    wait_for_lock(first, runs / "shared" / ".lock", timeout=120)
+    second = subprocess.run(train_cmd(runs, 12), capture_output=True, text=True, env=env, timeout=600)
+    still_running = first.poll() is None
+    _, err = first.communicate(timeout=600)
+    assert first.returncode == 0, err
+    assert still_running, "the first run finished before the second was refused"
+    assert second.returncode == 2
+    assert f"{runs / 'shared'}: another circumspect-train run (process {first.pid}) is writing" in second.stderr
+    # Unharmed: the first run's metrics and weights are those of an undisturbed run.
+    ref_dir, run_dir = tmp_path / "reference" / "shared", runs / "shared"
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    ref_rows = [json.loads(line) for line in (ref_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["update"] for r in rows] == list(range(1, 13))
+    assert [r["losses/supervised"] for r in rows] == [r["losses/supervised"] for r in ref_rows]
+    assert len(list(run_dir.glob("events.out.tfevents.*"))) == 1
+
+    # An evaluation into an --out that another process writes to is refused before any work.
+    out = tmp_path / "eval"
+    with output_lock.exclusive(out, "test"), pytest.raises(SystemExit) as exit_:
+        eval_main(["--checkpoint", str(run_dir / "checkpoint.pt"), "--out", str(out), "--episodes", "2"])
+    assert exit_.value.code == 2
+    assert not (out / "eval.json").exists()
+
+
+def test_the_lock_error_names_the_directory_and_the_holder(tmp_path: Path) -> None:
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; sys.path.insert(0, sys.argv[1]);"
+         "from circumspect_train import output_lock; from pathlib import Path;"
+         "cm = output_lock.exclusive(Path(sys.argv[2]), 'x'); cm.__enter__();"
+         "print('held', flush=True); time.sleep(60)",
+         str(TRAIN_SRC), str(tmp_path)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        with pytest.raises(output_lock.OutputInUseError, match=rf"another evaluation \(process {holder.pid}\)"):
+            with output_lock.exclusive(tmp_path, "evaluation"):
+                pass
+    finally:
+        holder.kill()
+        holder.communicate()
+    with output_lock.exclusive(tmp_path, "evaluation"):  # released by the OS with the process
+        pass
