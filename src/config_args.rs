@@ -51,6 +51,15 @@ pub struct ConfigArgs {
         allow_negative_numbers = true
     )]
     pub object_size_m: Option<f32>,
+    /// Occluder box size x,y,z in metres (occluder setup) [default: 0.3,0.3,0.5].
+    #[arg(
+        long,
+        alias = "occluder_size_m",
+        value_name = "X,Y,Z",
+        value_delimiter = ',',
+        allow_hyphen_values = true
+    )]
+    pub occluder_size_m: Option<Vec<f32>>,
     /// Comma-separated shapes that may appear [default: all six].
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub shapes: Option<Vec<String>>,
@@ -144,6 +153,14 @@ impl ConfigArgs {
             elevations_deg,
             fov_y_deg
         );
+        if let Some(size) = &self.occluder_size_m {
+            config.occluder_size_m = <[f32; 3]>::try_from(size.as_slice()).map_err(|_| {
+                anyhow::anyhow!(
+                    "--occluder-size-m: needs three sizes x,y,z, got {}",
+                    size.len()
+                )
+            })?;
+        }
         if let Some(shapes) = &self.shapes {
             config.shapes = shapes
                 .iter()

@@ -59,6 +59,30 @@ def test_scene_config_rejects_bad_fields_by_name(fields: dict, needle: str) -> N
     _no_panic(excinfo)
 
 
+FLOAT_FIELDS = {
+    "stack_prob": 0.5, "area_radius_m": 0.5, "size_jitter": 0.1, "object_size_m": 0.2,
+    "ring_radius_m": 1.5, "ring_height_m": 1.0, "fov_y_deg": 45.0,
+}  # fmt: skip
+NON_FINITE = [float("nan"), float("inf"), float("-inf")]
+
+
+@pytest.mark.parametrize("bad", NON_FINITE, ids=["nan", "inf", "-inf"])
+@pytest.mark.parametrize("field", [*FLOAT_FIELDS, "occluder_size_m", "elevations_deg"])
+def test_every_non_finite_config_float_is_refused_as_not_finite_naming_the_field(field: str, bad: float) -> None:
+    value: object = [0.3, bad, 0.3] if field == "occluder_size_m" else [10.0, bad] if field == "elevations_deg" else bad
+    with pytest.raises(cs.ConfigError) as excinfo:
+        cs.SceneConfig(**{field: value})
+    assert f"invalid config field `{field}`: must be a finite number, got " in str(excinfo.value)
+    _no_panic(excinfo)
+    # The same on the command line.
+    need(BINARY.exists(), f"{BINARY} not built (make py-test builds it)")
+    flag = "--" + field.replace("_", "-")
+    text = ",".join(str(v) for v in value) if isinstance(value, list) else str(value)
+    done = subprocess.run([str(BINARY), "scene", f"{flag}={text}"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert f"invalid config field `{field}`: must be a finite number, got " in done.stderr
+
+
 def test_scene_config_from_json_rejects_garbage() -> None:
     for text in ["", "{", "[]", "null", '{"n_views": []}']:
         with pytest.raises(cs.ConfigError):

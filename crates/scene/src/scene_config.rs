@@ -213,6 +213,22 @@ impl SceneConfig {
     /// `SceneError::InvalidConfig`.
     #[allow(clippy::too_many_lines)] // one check per field, in field order
     pub fn validate(&self) -> Result<(), SceneError> {
+        let floats: [(&'static str, &[f32]); 9] = [
+            ("stack_prob", std::slice::from_ref(&self.stack_prob)),
+            ("area_radius_m", std::slice::from_ref(&self.area_radius_m)),
+            ("size_jitter", std::slice::from_ref(&self.size_jitter)),
+            ("object_size_m", std::slice::from_ref(&self.object_size_m)),
+            ("occluder_size_m", &self.occluder_size_m),
+            ("ring_radius_m", std::slice::from_ref(&self.ring_radius_m)),
+            ("ring_height_m", std::slice::from_ref(&self.ring_height_m)),
+            ("elevations_deg", &self.elevations_deg),
+            ("fov_y_deg", std::slice::from_ref(&self.fov_y_deg)),
+        ];
+        for (field, values) in floats {
+            if let Some(v) = values.iter().find(|v| !v.is_finite()) {
+                return Err(invalid(field, format!("must be a finite number, got {v}")));
+            }
+        }
         if self.shapes.is_empty() {
             return Err(invalid("shapes", "needs at least one shape"));
         }
