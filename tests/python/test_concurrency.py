@@ -25,7 +25,7 @@ if str(TRAIN_SRC) not in sys.path:
 from circumspect_train import output_lock  # noqa: E402
 from circumspect_train.evaluate import main as eval_main  # noqa: E402
 
-DUMP = ["dump", "--setup", "plain", "--resolution", "64", "--scenes", "48", "--shard-size", "6", "--seed", "3"]
+DUMP = ["dump", "--setup", "plain", "--resolution", "64", "--scenes", "96", "--shard-size", "6", "--seed", "3"]
 TINY_TRAIN = [
     "--resolution", "32", "--num-envs", "2", "--steps", "3", "--threads", "1", "--no-progress",
     "--cnn-channels", "4", "4", "8", "8", "8", "--lstm-hidden", "16", "--fc-width", "16", "--embedding", "16",
@@ -93,7 +93,10 @@ def test_a_dump_killed_while_another_waits_releases_the_lock_and_resumes(
     wait_for_lock(first, out / ".dump.lock")  # type: ignore[arg-type]
     refused = subprocess.run([str(BINARY), *DUMP, "--out", str(out)], capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and "is writing to this directory" in refused.stderr
-    time.sleep(0.3)  # into the dump's shards
+    t0 = time.monotonic()
+    while not (out / "shard-00001.mcap").exists():  # into the dump's shards: 2 of 16 written
+        assert first.poll() is None and time.monotonic() - t0 < 120
+        time.sleep(0.002)
     first.send_signal(signal.SIGKILL)
     assert first.wait() == -signal.SIGKILL
     resumed = subprocess.run([str(BINARY), *DUMP, "--out", str(out)], capture_output=True, text=True, timeout=300)
@@ -108,13 +111,13 @@ def train_cmd(runs: Path, updates: int) -> list[str]:
 
 def test_a_second_training_run_under_the_same_name_is_refused_and_the_first_is_unharmed(tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(TRAIN_SRC), os.environ.get("PYTHONPATH")]))}
-    reference = subprocess.run(train_cmd(tmp_path / "reference", 12), capture_output=True, text=True, env=env,
+    reference = subprocess.run(train_cmd(tmp_path / "reference", 40), capture_output=True, text=True, env=env,
                                timeout=600)  # fmt: skip
     assert reference.returncode == 0, reference.stderr
     runs = tmp_path / "runs"
-    first = subprocess.Popen(train_cmd(runs, 12), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    first = subprocess.Popen(train_cmd(runs, 40), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     wait_for_lock(first, runs / "shared" / ".lock", timeout=120)
-    second = subprocess.run(train_cmd(runs, 12), capture_output=True, text=True, env=env, timeout=600)
+    second = subprocess.run(train_cmd(runs, 40), capture_output=True, text=True, env=env, timeout=600)
     still_running = first.poll() is None
     _, err = first.communicate(timeout=600)
     assert first.returncode == 0, err
@@ -125,7 +128,7 @@ def test_a_second_training_run_under_the_same_name_is_refused_and_the_first_is_u
     ref_dir, run_dir = tmp_path / "reference" / "shared", runs / "shared"
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     ref_rows = [json.loads(line) for line in (ref_dir / "metrics.jsonl").read_text().splitlines()]
-    assert [r["update"] for r in rows] == list(range(1, 13))
+    assert [r["update"] for r in rows] == list(range(1, 41))
     assert [r["losses/supervised"] for r in rows] == [r["losses/supervised"] for r in ref_rows]
     assert len(list(run_dir.glob("events.out.tfevents.*"))) == 1
 
