@@ -1,7 +1,7 @@
 //! The `SceneConfig` fields as command-line flags, shared by every subcommand.
 
 use anyhow::{bail, Context, Result};
-use circumspect_scene::{Colour, SceneConfig, Setup, Shape};
+use circumspect_scene::{Colour, DepthNoise, SceneConfig, Setup, Shape};
 
 /// Scene generator and camera flags. Each flag is a `SceneConfig` field; unset flags keep
 /// the value of `--config` (if given) or the default.
@@ -105,6 +105,51 @@ pub struct ConfigArgs {
     /// Image size: N (square) or WxH [default: 128].
     #[arg(long, value_name = "N|WxH")]
     pub resolution: Option<String>,
+    /// Depth-sensor noise added to the depth that dump stores (and render draws): off, on
+    /// (the default sensor: sigma_a_m=0.0012, sigma_b_per_m=0.0019, edge_jump_m=0.05,
+    /// edge_dropout_prob=0.5, quantisation_m=0.001), or comma-separated NAME=VALUE pairs
+    /// that change the sensor of --config, or else the default one; the axial standard
+    /// deviation is sigma_a_m + sigma_b_per_m * z^2, and quantisation_m=0 turns rounding off
+    /// [default: off].
+    #[arg(
+        long,
+        alias = "depth_noise",
+        value_name = "off|on|NAME=VALUE,..",
+        allow_hyphen_values = true
+    )]
+    pub depth_noise: Option<String>,
+}
+
+/// `--depth-noise`: `off`, `on` (the default sensor) or `NAME=VALUE` pairs over `base` (the
+/// sensor of `--config`), or over the default sensor when there is none.
+fn parse_depth_noise(text: &str, base: Option<DepthNoise>) -> Result<Option<DepthNoise>> {
+    match text.trim() {
+        "off" => return Ok(None),
+        "on" => return Ok(Some(DepthNoise::default())),
+        _ => {}
+    }
+    let mut noise = base.unwrap_or_default();
+    for pair in text.split(',') {
+        let (name, value) = pair.split_once('=').with_context(|| {
+            format!("--depth-noise: `{pair}` is not NAME=VALUE (or give off or on)")
+        })?;
+        let value: f32 = value
+            .trim()
+            .parse()
+            .with_context(|| format!("--depth-noise: {name}: `{value}` is not a number"))?;
+        let slot = match name.trim() {
+            "sigma_a_m" => &mut noise.sigma_a_m,
+            "sigma_b_per_m" => &mut noise.sigma_b_per_m,
+            "edge_jump_m" => &mut noise.edge_jump_m,
+            "edge_dropout_prob" => &mut noise.edge_dropout_prob,
+            "quantisation_m" => &mut noise.quantisation_m,
+            other => bail!(
+                "--depth-noise: unknown parameter `{other}` (sigma_a_m, sigma_b_per_m, edge_jump_m, edge_dropout_prob, quantisation_m)"
+            ),
+        };
+        *slot = value;
+    }
+    Ok(Some(noise))
 }
 
 fn parse_resolution(text: &str) -> Result<[u32; 2]> {
@@ -179,6 +224,9 @@ impl ConfigArgs {
         }
         if let Some(resolution) = &self.resolution {
             config.resolution = parse_resolution(resolution)?;
+        }
+        if let Some(noise) = &self.depth_noise {
+            config.depth_noise = parse_depth_noise(noise, config.depth_noise)?;
         }
         if let Err(e) = config.validate() {
             bail!("{e}");

@@ -5,8 +5,8 @@
 //! matches the manifest's checksum and redoes the rest; a directory dumped with another
 //! config, seed, first index, shard size or depth encoding is refused. One writer per
 //! directory: the dump holds an exclusive OS lock on `OUT/.dump.lock` while it runs (released
-//! by the OS when the process ends, however it ends), and a second dump into the same
-//! directory fails at once, naming the directory and the other process.
+//! by the OS when the process ends, however it ends; see `output_lock`), and a second dump
+//! or merge into the same directory fails at once, naming the directory and the other process.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -14,6 +14,7 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use circumspect_episode::add_depth_noise;
 use circumspect_episode::dataset::{
     sha256_file, shard_file_name, sync_dir, DepthEncoding, Manifest, ShardEntry, ShardWriter,
     FORMAT_VERSION, MANIFEST_FILE, MAX_SCENE_INDEX,
@@ -165,7 +166,7 @@ pub fn run(args: &DumpArgs) -> Result<()> {
     let dir = &args.out;
     std::fs::create_dir_all(dir)
         .with_context(|| format!("--out: cannot create {}", dir.display()))?;
-    let _lock = lock_output(dir)?;
+    let _lock = crate::output_lock::lock_output(dir)?;
 
     let fresh = Manifest {
         format_version: FORMAT_VERSION,
@@ -302,7 +303,12 @@ fn write_shard(
                         })
                     })
                     .collect();
-                let frames = renderer.render(&rig.intrinsics, &requests)?;
+                let mut frames = renderer.render(&rig.intrinsics, &requests)?;
+                let views: Vec<(&Scene, usize)> = scenes
+                    .iter()
+                    .flat_map(|scene| (0..rig.views.len()).map(move |v| (scene, v)))
+                    .collect();
+                add_depth_noise(rig, &views, &mut frames)?;
                 let per_scene = split_frames(&frames, scenes.len());
                 if tx
                     .send(scenes.into_iter().zip(per_scene).collect())
@@ -341,56 +347,4 @@ fn split_frames(frames: &Frames, n: usize) -> Vec<Frames> {
             }
         })
         .collect()
-}
-
-/// The lock file that makes one `dump` at a time the only writer of a directory.
-const LOCK_FILE: &str = ".dump.lock";
-
-/// Take the exclusive lock on `dir` (an OS advisory lock on [`LOCK_FILE`], held until the
-/// returned file is dropped or the process ends), or fail at once if another process holds it.
-fn lock_output(dir: &Path) -> Result<std::fs::File> {
-    let path = dir.join(LOCK_FILE);
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&path)
-        .with_context(|| format!("--out: cannot open the lock file {}", path.display()))?;
-    match file.try_lock() {
-        Ok(()) => Ok(file),
-        Err(std::fs::TryLockError::WouldBlock) => {
-            let holder =
-                lock_holder(&file).map_or_else(String::new, |pid| format!(" (process {pid})"));
-            bail!(
-                "--out {}: another `circumspect dump`{holder} is writing to this directory; wait for it to finish, or dump elsewhere",
-                dir.display()
-            )
-        }
-        Err(std::fs::TryLockError::Error(e)) => {
-            Err(e).with_context(|| format!("--out: cannot lock {}", path.display()))
-        }
-    }
-}
-
-/// The process holding a `flock` on `file`, from `/proc/locks` (Linux; `None` elsewhere or
-/// when it cannot be told).
-fn lock_holder(file: &std::fs::File) -> Option<u32> {
-    #[cfg(target_os = "linux")]
-    {
-        use std::os::unix::fs::MetadataExt;
-        let inode = file.metadata().ok()?.ino();
-        let locks = std::fs::read_to_string("/proc/locks").ok()?;
-        // "1: FLOCK  ADVISORY  WRITE 12345 08:01:1234567 0 EOF": pid, then major:minor:inode.
-        locks.lines().find_map(|line| {
-            let fields: Vec<&str> = line.split_whitespace().collect();
-            let (kind, pid, id) = (fields.get(1)?, fields.get(4)?, fields.get(5)?);
-            let same = *kind == "FLOCK" && id.rsplit(':').next()?.parse::<u64>().ok()? == inode;
-            same.then(|| pid.parse().ok()).flatten()
-        })
-    }
-    #[cfg(not(target_os = "linux"))]
-    {
-        let _ = file;
-        None
-    }
 }

@@ -15,8 +15,8 @@ use crate::config_args::ConfigArgs;
 
 /// Render every camera view of one scene and write contact sheets (one tile per view, in
 /// view order, row-major): color.png, depth.png (turbo colour map, near = blue, far = red,
-/// no hit = black) and mask.png (one colour per instance id; ground dark grey, occluder
-/// light grey, background black).
+/// no hit = black; with the config's depth noise, as dump stores it) and mask.png (one
+/// colour per instance id; ground dark grey, occluder light grey, background black).
 #[derive(Debug, clap::Args)]
 pub struct RenderArgs {
     #[command(flatten)]
@@ -165,7 +165,10 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         "adapter: {} ({}, {}, driver {} {})",
         info.name, info.backend, info.device_type, info.driver, info.driver_info
     ))?;
-    let frames = render_rig(&mut renderer, &config, &scene)?;
+    let mut frames = render_rig(&mut renderer, &config, &scene)?;
+    let rig = CameraRig::from_config(&config);
+    let views: Vec<(&Scene, usize)> = (0..rig.views.len()).map(|v| (&scene, v)).collect();
+    circumspect_episode::add_depth_noise(&rig, &views, &mut frames)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("--out: cannot create {}", args.out.display()))?;
     let (w, h, n) = (frames.width as usize, frames.height as usize, frames.count);

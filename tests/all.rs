@@ -7,6 +7,7 @@
 #![allow(clippy::naive_bytecount, clippy::needless_range_loop)]
 
 mod dataset;
+mod depth_noise;
 mod episode;
 mod labels;
 mod render;

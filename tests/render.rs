@@ -5,12 +5,13 @@
 use std::sync::{Mutex, OnceLock};
 
 use circumspect_render::{
-    visible_pixels, Backend, DepthNoise, Frames, RenderError, RenderRequest, Renderer,
-    GROUND_RADIUS_M, LANES_ENV, MASK_GROUND, MASK_OCCLUDER, MAX_LANES, MAX_OBJECTS,
+    visible_pixels, Backend, Frames, RenderError, RenderRequest, Renderer, GROUND_RADIUS_M,
+    LANES_ENV, MASK_GROUND, MASK_OCCLUDER, MAX_LANES, MAX_OBJECTS,
 };
 use circumspect_scene::parry::query::Ray;
 use circumspect_scene::{
-    generate_scene, CameraRig, Intrinsics, Mat4, Scene, SceneConfig, Setup, Vec2, Vec3, ViewPose,
+    generate_scene, CameraRig, DepthNoise, Intrinsics, Mat4, Scene, SceneConfig, SceneError, Setup,
+    Vec2, Vec3, ViewPose,
 };
 
 /// One renderer for the whole test binary (device creation and shader compilation are the
@@ -669,7 +670,7 @@ fn bad_input_gives_render_errors_not_panics() {
     let mut depth = frames.depth_m.clone();
     assert!(matches!(
         DepthNoise::default().apply(&mut depth, 64, 64, 0),
-        Err(RenderError::ShapeMismatch { .. })
+        Err(SceneError::DepthShape { .. })
     ));
 }
 

@@ -48,6 +48,11 @@ def _no_panic(excinfo: pytest.ExceptionInfo[BaseException]) -> None:
         ({"resolution": [64]}, "resolution"),
         ({"resolution": "64x64"}, "resolution"),
         ({"setup": None}, "setup"),
+        ({"depth_noise": {"sigma": 0.01}}, "depth_noise"),
+        ({"depth_noise": {"edge_dropout_prob": 1.5}}, "depth_noise"),
+        ({"depth_noise": {"sigma_a_m": -0.001}}, "depth_noise"),
+        ({"depth_noise": {"sigma_b_per_m": float("nan")}}, "depth_noise"),
+        ({"depth_noise": 0.5}, "depth_noise"),
         ({"nonsense": 1}, "nonsense"),
         ({"seed": 3}, "seed"),
     ],
@@ -81,6 +86,22 @@ def test_every_non_finite_config_float_is_refused_as_not_finite_naming_the_field
     done = subprocess.run([str(BINARY), "scene", f"{flag}={text}"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert f"invalid config field `{field}`: must be a finite number, got " in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("spec", "needle"),
+    [
+        ("sigma=0.01", "unknown parameter `sigma`"),
+        ("sigma_a_m", "`sigma_a_m` is not NAME=VALUE"),
+        ("sigma_a_m=much", "`much` is not a number"),
+        ("sigma_a_m=-0.001", "invalid config field `depth_noise`: `sigma_a_m` must be >= 0"),
+        ("edge_dropout_prob=nan", "invalid config field `depth_noise`: `edge_dropout_prob` must be a finite"),
+    ],
+)
+def test_bad_depth_noise_flags_are_refused_naming_the_parameter(spec: str, needle: str) -> None:
+    need(BINARY.exists(), f"{BINARY} not built (make py-test builds it)")
+    done = subprocess.run([str(BINARY), "scene", "--depth-noise", spec], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and needle in done.stderr, done.stderr
 
 
 def test_scene_config_from_json_rejects_garbage() -> None:

@@ -310,6 +310,46 @@ def test_batch_env_over_the_dump_equals_the_live_env(dumped: Path) -> None:
             assert np.array_equal(lab_a[key], lab_b[key], equal_nan=lab_a[key].dtype.kind == "f"), key
 
 
+#: A depth sensor unlike the default one in every parameter (the CLI gets it as NAME=VALUE pairs).
+NOISE = {
+    "sigma_a_m": 0.002, "sigma_b_per_m": 0.003, "edge_jump_m": 0.04, "edge_dropout_prob": 0.3, "quantisation_m": 0.0005
+}  # fmt: skip
+
+
+def test_batch_env_and_the_dump_give_identical_noisy_depth(tmp_path: Path, dumped: Path) -> None:
+    out = tmp_path / "noisy"
+    result = dump(out, 3, 2, "--depth-noise", ",".join(f"{k}={v}" for k, v in NOISE.items()))
+    assert result.returncode == 0, result.stderr
+    config = CONFIG.replace(depth_noise=NOISE)
+    ds = cs.Dataset(out)
+    # The flag and the Python field describe the same config, recorded in the manifest; a
+    # dump without noise has no such field (its manifest reads as before the field existed).
+    assert ds.config == config and ds.config.depth_noise == NOISE
+    recorded = json.loads((out / "manifest.json").read_text())["config"]["depth_noise"]
+    # (The manifest writes the f32 fields widened to f64, as it does every config float.)
+    assert {k: np.float32(v) for k, v in recorded.items()} == {k: np.float32(v) for k, v in NOISE.items()}
+    assert "depth_noise" not in json.loads((dumped / "manifest.json").read_text())["config"]
+    assert CONFIG.depth_noise is None and cs.SceneConfig(depth_noise=True).depth_noise is not None
+    live = cs.BatchEnv(3, config=config, steps=4, seed=4)
+    stored = cs.BatchEnv(3, config=config, steps=4, seed=4, source=out)
+    pairs = [(live.reset(seed=4), stored.reset(seed=4))]
+    for a in ([1, 2, 3], [6, 0, 5], [3, 3, 3]):
+        pairs.append((live.step(np.array(a)), stored.step(np.array(a))))
+    renderer = cs.Renderer()
+    noisy = total = 0
+    for (obs, labels), (obs_stored, _) in pairs:
+        for key in ("rgb", "depth", "mask"):
+            assert obs[key].tobytes() == obs_stored[key].tobytes(), key
+        # Env e plays scene e (round 0); its view's depth as the dump stored it, bit for bit.
+        for env, view in enumerate(labels["view"].tolist()):
+            from_dump = ds.views(env, views=[view])["depth"][0]
+            assert obs["depth"][env].tobytes() == from_dump.tobytes(), (env, view)
+            exact = renderer.render(ds.scene(env), views=[view])["depth"][0]
+            noisy += int(np.count_nonzero(obs["depth"][env] != exact))
+            total += exact.size
+    assert noisy > total // 4, f"only {noisy} of {total} pixels differ from the exact depth"
+
+
 def test_same_command_twice_gives_identical_checksums(tmp_path: Path, dumped: Path) -> None:
     again = tmp_path / "again"
     assert dump(again, 3, 2).returncode == 0

@@ -1,13 +1,15 @@
 //! `FrameSource`: where an episode's scenes and frames come from.
 //!
-//! `LiveSource` generates scenes with the scene crate and renders the requested views with
-//! the render crate; a dataset source reads both from dumped shards. `BatchEnv` sees only
-//! this trait, so both give the same episodes.
+//! `LiveSource` generates scenes with the scene crate, renders the requested views with
+//! the render crate and adds the config's depth noise ([`add_depth_noise`], which `dump`
+//! applies too); a dataset source reads both from dumped shards. `BatchEnv` sees only this
+//! trait, so both give the same episodes.
 
 use std::sync::Arc;
 
 use circumspect_render::{Backend, Frames, RenderRequest, Renderer};
-use circumspect_scene::{generate_scenes, CameraRig, Scene, SceneConfig};
+use circumspect_scene::{generate_scenes, CameraRig, DepthNoise, Scene, SceneConfig};
+use rayon::prelude::*;
 
 use crate::error::EpisodeError;
 
@@ -20,6 +22,49 @@ pub(crate) fn view_outside_rig(view: usize, rig: &CameraRig) -> EpisodeError {
             rig.views.len()
         ),
     }
+}
+
+/// Add the rig's depth-sensor noise (`SceneConfig::depth_noise`) to freshly rendered
+/// `frames`, whose view `k` shows `views[k] = (scene, view index)`: view `k` is seeded with
+/// [`DepthNoise::view_seed`]`(scene.seed, scene.index, view)`, so its bytes depend neither on
+/// the batch it was rendered in nor on its place there. Without noise nothing changes.
+/// Views are processed in parallel.
+///
+/// # Errors
+/// `InvalidArgument` when `frames` does not hold `views.len()` views; `Scene` for invalid
+/// noise parameters.
+pub fn add_depth_noise(
+    rig: &CameraRig,
+    views: &[(&Scene, usize)],
+    frames: &mut Frames,
+) -> Result<(), EpisodeError> {
+    let Some(noise) = &rig.depth_noise else {
+        return Ok(());
+    };
+    let (width, height) = (frames.width as usize, frames.height as usize);
+    let pixels = frames.pixels_per_view();
+    if frames.count != views.len() || frames.depth_m.len() != pixels * views.len() {
+        return Err(EpisodeError::InvalidArgument {
+            name: "frames",
+            reason: format!(
+                "{} views of depth for {} (scene, view) pairs",
+                frames.count,
+                views.len()
+            ),
+        });
+    }
+    if pixels == 0 {
+        return Ok(());
+    }
+    frames
+        .depth_m
+        .par_chunks_mut(pixels)
+        .zip(views.par_iter())
+        .try_for_each(|(depth_m, &(scene, view))| {
+            let seed = DepthNoise::view_seed(scene.seed, scene.index, view);
+            noise.apply(depth_m, width, height, seed)
+        })?;
+    Ok(())
 }
 
 /// Scenes by index and frames of (scene, view) pairs.
@@ -49,7 +94,8 @@ pub trait FrameSource: Send {
     fn describe(&self) -> String;
 }
 
-/// Scenes generated on demand, frames rendered live (only the views that are asked for).
+/// Scenes generated on demand, frames rendered live (only the views that are asked for),
+/// with the rig's depth noise added.
 pub struct LiveSource {
     renderer: Renderer,
 }
@@ -114,7 +160,9 @@ impl FrameSource for LiveSource {
                 })
             })
             .collect::<Result<Vec<_>, EpisodeError>>()?;
-        Ok(self.renderer.render(&rig.intrinsics, &requests)?)
+        let mut frames = self.renderer.render(&rig.intrinsics, &requests)?;
+        add_depth_noise(rig, views, &mut frames)?;
+        Ok(frames)
     }
 
     fn describe(&self) -> String {

@@ -17,7 +17,7 @@ pub use batch_env::{
 };
 pub use dataset::{DatasetReader, DatasetSource};
 pub use error::EpisodeError;
-pub use frame_source::{FrameSource, LiveSource};
+pub use frame_source::{add_depth_noise, FrameSource, LiveSource};
 pub use queries::Queries;
 pub use returns::{mc_returns, rewards};
 pub use step_labels::StepLabels;

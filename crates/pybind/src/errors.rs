@@ -74,7 +74,7 @@ fn scene_kind(e: &SceneError) -> Kind {
     match e {
         SceneError::InvalidConfig { .. } => Kind::Config,
         SceneError::Unsatisfiable { .. } => Kind::SceneGeneration,
-        SceneError::ViewOutOfRange { .. } => Kind::Input,
+        SceneError::ViewOutOfRange { .. } | SceneError::DepthShape { .. } => Kind::Input,
     }
 }
 
@@ -88,9 +88,7 @@ fn render_kind(e: &RenderError) -> Kind {
         | RenderError::InvalidPose { .. }
         | RenderError::InvalidScene { .. }
         | RenderError::TooManyObjects { .. }
-        | RenderError::BatchTooLarge { .. }
-        | RenderError::ShapeMismatch { .. }
-        | RenderError::InvalidNoise { .. } => Kind::Input,
+        | RenderError::BatchTooLarge { .. } => Kind::Input,
         RenderError::Device { .. } | RenderError::Poll { .. } | RenderError::Readback { .. } => {
             Kind::Render
         }

@@ -32,6 +32,8 @@ type DynEnv = BatchEnv<Box<dyn FrameSource>>;
 /// `reset(seed=None)`, `step(actions)` and `peek(actions)` return `(obs, labels)`: `obs` =
 /// `{"rgb": uint8 [B,H,W,3], "depth": float32 [B,H,W], "mask": uint8 [B,H,W]}`, `labels` =
 /// dict of numpy arrays (see `circumspect.LABEL_KEYS`) plus `frame` (int) and `done` (bool).
+/// With `config.depth_noise`, the depth carries that sensor noise, seeded per (seed, scene,
+/// view): the same bytes live and from a dump of the same config.
 /// Each call renders all envs' views in one batch and releases the GIL meanwhile.
 #[pyclass(name = "BatchEnv", module = "circumspect._core", frozen)]
 pub struct PyBatchEnv {

@@ -65,7 +65,8 @@ impl PyRenderer {
     /// `poses` (`[N, 4, 4]` world_from_camera, OpenCV camera frame), all in one
     /// submission. Returns `{"rgb": uint8 [N,H,W,3], "depth": float32 [N,H,W] metres
     /// (camera z, 0 = no hit), "mask": uint8 [N,H,W] (0 sky, id+1 objects, 254 occluder,
-    /// 255 ground)}`; the arrays are handed over without copies. Releases the GIL.
+    /// 255 ground)}`; the arrays are handed over without copies. The depth is exact: the
+    /// config's `depth_noise` is the sensor that `BatchEnv` and `dump` add. Releases the GIL.
     #[pyo3(signature = (scene, views = None, poses = None))]
     fn render<'py>(
         &self,

@@ -19,7 +19,10 @@ use crate::json::{from_py, to_py};
 /// Fields (all optional): setup ("plain" | "occluder"), min_objects, max_objects,
 /// stack_prob, area_radius_m, size_jitter, object_size_m, occluder_size_m, shapes, colours,
 /// n_views, ring_radius_m, ring_height_m, elevations_deg, fov_y_deg, resolution (int or
-/// (width, height)). Invalid values raise `ConfigError` naming the field.
+/// (width, height)), depth_noise (None: exact depth, the default; True or a dict of
+/// sigma_a_m, sigma_b_per_m, edge_jump_m, edge_dropout_prob, quantisation_m, missing keys
+/// taking the default sensor's values: the sensor noise `BatchEnv` and `circumspect dump`
+/// add to the depth). Invalid values raise `ConfigError` naming the field.
 #[pyclass(name = "SceneConfig", module = "circumspect._core", frozen, eq)]
 #[derive(Clone, PartialEq)]
 pub struct PySceneConfig {
@@ -42,7 +45,14 @@ fn config_from_fields(
                     v = serde_json::json!([n, n]);
                 }
             }
-            if !map.contains_key(&key) {
+            if key == "depth_noise" {
+                match v {
+                    serde_json::Value::Bool(true) => v = serde_json::json!({}),
+                    serde_json::Value::Bool(false) => v = serde_json::Value::Null,
+                    _ => {}
+                }
+            }
+            if !circumspect_scene::FIELD_NAMES.contains(&key.as_str()) {
                 return Err(error(
                     Kind::Config,
                     format!(
@@ -168,6 +178,11 @@ impl PySceneConfig {
     #[getter]
     fn resolution(&self) -> (u32, u32) {
         (self.inner.resolution[0], self.inner.resolution[1])
+    }
+    /// The depth-sensor noise as a dict of its five parameters, or None (exact depth).
+    #[getter]
+    fn depth_noise<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_py(py, &self.inner.depth_noise)
     }
     /// Views over all rings: `n_views × max(1, len(elevations_deg))`.
     #[getter]

@@ -102,28 +102,6 @@ pub enum RenderError {
         /// Bytes allowed.
         max_bytes: u64,
     },
-    /// A buffer whose length does not match the stated image size.
-    #[error("{what}: buffer of {len} elements does not match {width}x{height}")]
-    ShapeMismatch {
-        /// Which buffer.
-        what: &'static str,
-        /// Its length.
-        len: usize,
-        /// Stated width.
-        width: usize,
-        /// Stated height.
-        height: usize,
-    },
-    /// A depth-noise parameter out of range.
-    #[error("depth noise: `{field}` = {value} {reason}")]
-    InvalidNoise {
-        /// The field of `DepthNoise`.
-        field: &'static str,
-        /// Its value.
-        value: f32,
-        /// Why it is rejected.
-        reason: &'static str,
-    },
     /// The device reported an error (validation, out of memory) during `operation`.
     #[error("graphics device error during {operation}: {message}")]
     Device {

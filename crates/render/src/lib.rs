@@ -4,13 +4,13 @@
 //! `rgb8`, camera-frame depth in metres (0 where nothing was hit) and an instance mask
 //! (0 background, `id + 1` objects, 254 occluder, 255 ground), for many views at once in
 //! one GPU submission, on a hardware adapter or on the Mesa software adapters (lavapipe,
-//! llvmpipe). It also offers a seeded CPU model of depth-sensor noise. It does not
-//! generate or settle scenes (that is `circumspect-scene`), does no file I/O or image
-//! encoding, and knows nothing of episodes or questions.
+//! llvmpipe). The depth is exact: the sensor's noise (`circumspect_scene::DepthNoise`) is
+//! added by the callers that simulate a sensor (episodes, dumps). It does not generate or
+//! settle scenes (that is `circumspect-scene`), does no file I/O or image encoding, and
+//! knows nothing of episodes or questions.
 
 pub use adapter_summary::AdapterSummary;
 pub use backend::{Backend, BACKEND_ENV};
-pub use depth_noise::DepthNoise;
 pub use error::RenderError;
 pub use frames::{
     visible_pixels, FrameParts, FrameView, Frames, MASK_BACKGROUND, MASK_GROUND, MASK_OCCLUDER,
@@ -27,7 +27,6 @@ pub const WGPU_VERSION: &str = "30.0.2";
 
 mod adapter_summary;
 mod backend;
-mod depth_noise;
 mod error;
 mod frames;
 mod gpu;

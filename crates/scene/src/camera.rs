@@ -7,6 +7,7 @@
 use rapier3d::glamx::{Mat3, Mat4, Vec2, Vec3, Vec4};
 use serde::{Deserialize, Serialize};
 
+use crate::depth_noise::DepthNoise;
 use crate::scene_config::SceneConfig;
 
 /// Pinhole intrinsics of a square-pixel camera.
@@ -189,7 +190,8 @@ impl ViewPose {
     }
 }
 
-/// All camera poses of a config plus the shared intrinsics.
+/// All camera poses of a config plus what every view shares: the intrinsics and the depth
+/// sensor's noise.
 ///
 /// View `v` lies on ring `v / n_views` at azimuth index `v % n_views`; azimuth index `k`
 /// sits at angle `2πk / n_views` counter-clockwise from +x, seen from above.
@@ -203,6 +205,9 @@ pub struct CameraRig {
     pub n_views: usize,
     /// Number of rings.
     pub n_rings: usize,
+    /// The depth sensor's noise (`SceneConfig::depth_noise`), which sources of live frames
+    /// add to the rendered depth; `None`: exact depth.
+    pub depth_noise: Option<DepthNoise>,
 }
 
 impl CameraRig {
@@ -241,6 +246,7 @@ impl CameraRig {
             intrinsics: Intrinsics::from_fov(config.fov_y_deg.to_radians(), width, height),
             n_views: config.n_views,
             n_rings: rings.len(),
+            depth_noise: config.depth_noise,
         }
     }
 

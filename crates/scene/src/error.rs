@@ -21,6 +21,16 @@ pub enum SceneError {
         /// Attempts made.
         attempts: u32,
     },
+    /// A depth image whose length does not match its stated size (`DepthNoise::apply`).
+    #[error("depth noise: a depth image of {len} pixels is not {width}x{height}")]
+    DepthShape {
+        /// Pixels in the image.
+        len: usize,
+        /// Stated width.
+        width: usize,
+        /// Stated height.
+        height: usize,
+    },
     /// A view index outside the camera rig.
     #[error("view index {view} out of range: the rig has {n_views} views")]
     ViewOutOfRange {

@@ -3,12 +3,14 @@
 //!
 //! This crate owns everything that is a pure function of `(SceneConfig, seed, index)`: the
 //! catalog of shapes and colours, placement, physical settling, the ground truth read from
-//! the settled state, the camera ring and its frames, and the per-view labels of the seven
-//! question streams that do not need pixels. It does not render, does not know about
-//! episodes or policies, and does no I/O beyond (de)serialising its own types.
+//! the settled state, the camera ring and its frames, the per-view labels of the seven
+//! question streams that do not need pixels, and the seeded model of the depth sensor's
+//! noise (applied to rendered depth by whoever renders). It does not render, does not know
+//! about episodes or policies, and does no I/O beyond (de)serialising its own types.
 
 pub use camera::{CameraRig, Intrinsics, ViewPose};
 pub use catalog::{Colour, Shape, ShapeDims};
+pub use depth_noise::DepthNoise;
 pub use error::SceneError;
 pub use labels::{ObjectViewLabel, ViewLabels};
 pub use rng::SceneRng;
@@ -22,6 +24,7 @@ pub use rapier3d::{self, parry};
 
 mod camera;
 mod catalog;
+mod depth_noise;
 mod error;
 mod labels;
 mod rng;

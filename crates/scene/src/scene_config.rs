@@ -3,10 +3,11 @@
 use serde::{Deserialize, Serialize};
 
 use crate::catalog::{Colour, Shape};
+use crate::depth_noise::DepthNoise;
 use crate::error::SceneError;
 
 /// Every field name of [`SceneConfig`], as in JSON, Python and (with `-` for `_`) the CLI.
-pub const FIELD_NAMES: [&str; 16] = [
+pub const FIELD_NAMES: [&str; 17] = [
     "setup",
     "min_objects",
     "max_objects",
@@ -23,6 +24,7 @@ pub const FIELD_NAMES: [&str; 16] = [
     "elevations_deg",
     "fov_y_deg",
     "resolution",
+    "depth_noise",
 ];
 
 /// The two scene setups of the paper.
@@ -58,7 +60,9 @@ impl Setup {
 
 /// Configuration of the scene generator and the camera rig.
 ///
-/// Unknown JSON fields are rejected, missing ones take their defaults.
+/// Unknown JSON fields are rejected, missing ones take their defaults. `depth_noise` is
+/// left out of the JSON while it is off, so a config without noise reads and writes the
+/// same JSON as before the field existed.
 ///
 /// # Example
 /// ```
@@ -103,6 +107,11 @@ pub struct SceneConfig {
     pub fov_y_deg: f32,
     /// Image size `[width, height]` in pixels.
     pub resolution: [u32; 2],
+    /// Depth-sensor noise added to the depth of every view that `BatchEnv` (live) and
+    /// `dump` produce, seeded per `(seed, scene index, view)`; `None` (the default): exact
+    /// depth. The renderer itself always draws exact depth.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub depth_noise: Option<DepthNoise>,
 }
 
 impl Default for SceneConfig {
@@ -124,6 +133,7 @@ impl Default for SceneConfig {
             elevations_deg: Vec::new(),
             fov_y_deg: 45.0,
             resolution: [128, 128],
+            depth_noise: None,
         }
     }
 }
@@ -168,28 +178,21 @@ impl SceneConfig {
                 "expected a JSON object of SceneConfig fields",
             ));
         };
-        let defaults = serde_json::to_value(SceneConfig::default())
-            .map_err(|e| invalid("config", e.to_string()))?;
-        let known: Vec<String> = match &defaults {
-            serde_json::Value::Object(d) => d.keys().cloned().collect(),
-            _ => Vec::new(),
-        };
         // Deserialise field by field, so that a type error names its field.
         for (key, v) in &map {
-            let Some(field) = known.iter().find(|k| *k == key) else {
+            let Some(field) = FIELD_NAMES.iter().copied().find(|k| *k == key.as_str()) else {
                 return Err(SceneError::InvalidConfig {
                     field: "config",
-                    reason: format!("unknown field `{key}`; known fields: {}", known.join(", ")),
+                    reason: format!(
+                        "unknown field `{key}`; known fields: {}",
+                        FIELD_NAMES.join(", ")
+                    ),
                 });
             };
-            let one = serde_json::json!({ field.as_str(): v });
-            if let Err(e) = serde_json::from_value::<SceneConfig>(one) {
-                let name = FIELD_NAMES
-                    .iter()
-                    .find(|n| **n == field.as_str())
-                    .copied()
-                    .unwrap_or("config");
-                return Err(invalid(name, e.to_string()));
+            let mut one = serde_json::Map::new();
+            one.insert(field.to_string(), v.clone());
+            if let Err(e) = serde_json::from_value::<SceneConfig>(serde_json::Value::Object(one)) {
+                return Err(invalid(field, e.to_string()));
             }
         }
         let config: SceneConfig = serde_json::from_value(serde_json::Value::Object(map))
@@ -224,6 +227,7 @@ impl SceneConfig {
             ("elevations_deg", &self.elevations_deg),
             ("fov_y_deg", std::slice::from_ref(&self.fov_y_deg)),
         ];
+        // `depth_noise` checks its own floats, below.
         for (field, values) in floats {
             if let Some(v) = values.iter().find(|v| !v.is_finite()) {
                 return Err(invalid(field, format!("must be a finite number, got {v}")));
@@ -352,6 +356,9 @@ impl SceneConfig {
                 "area_radius_m",
                 "the area is smaller than one object",
             ));
+        }
+        if let Some(noise) = &self.depth_noise {
+            noise.validate()?;
         }
         Ok(())
     }
@@ -517,6 +524,26 @@ mod tests {
                 },
                 "size_jitter",
             ),
+            (
+                SceneConfig {
+                    depth_noise: Some(DepthNoise {
+                        sigma_b_per_m: f32::INFINITY,
+                        ..DepthNoise::default()
+                    }),
+                    ..base.clone()
+                },
+                "depth_noise",
+            ),
+            (
+                SceneConfig {
+                    depth_noise: Some(DepthNoise {
+                        edge_dropout_prob: -0.5,
+                        ..DepthNoise::default()
+                    }),
+                    ..base.clone()
+                },
+                "depth_noise",
+            ),
         ];
         for (config, field) in cases {
             assert_eq!(field_of(config.validate()), field, "{config:?}");
@@ -565,7 +592,64 @@ mod tests {
             ),
             "{err}"
         );
-        let defaults = serde_json::to_value(SceneConfig::default()).unwrap();
-        assert_eq!(defaults.as_object().unwrap().len(), FIELD_NAMES.len());
+        // Every field is serialised under its FIELD_NAMES name; `depth_noise` only when it is
+        // on.
+        let keys = |config: &SceneConfig| -> Vec<String> {
+            let value = serde_json::to_value(config).unwrap();
+            let mut keys: Vec<String> = value.as_object().unwrap().keys().cloned().collect();
+            keys.sort();
+            keys
+        };
+        let sorted = |names: &[&str]| -> Vec<String> {
+            let mut names: Vec<String> = names.iter().map(ToString::to_string).collect();
+            names.sort();
+            names
+        };
+        let noisy = SceneConfig {
+            depth_noise: Some(DepthNoise::default()),
+            ..SceneConfig::default()
+        };
+        assert_eq!(keys(&noisy), sorted(&FIELD_NAMES));
+        assert_eq!(FIELD_NAMES.last(), Some(&"depth_noise"));
+        assert_eq!(keys(&SceneConfig::default()), sorted(&FIELD_NAMES[..16]));
+    }
+
+    #[test]
+    fn depth_noise_json_takes_defaults_and_names_the_field() {
+        let config = SceneConfig::from_json(r#"{"depth_noise": {"quantisation_m": 0}}"#).unwrap();
+        let expected = DepthNoise {
+            quantisation_m: 0.0,
+            ..DepthNoise::default()
+        };
+        assert_eq!(config.depth_noise, Some(expected));
+        let text = serde_json::to_string(&config).unwrap();
+        assert_eq!(SceneConfig::from_json(&text).unwrap(), config);
+        assert_eq!(
+            SceneConfig::from_json(r#"{"depth_noise": {}}"#)
+                .unwrap()
+                .depth_noise,
+            Some(DepthNoise::default())
+        );
+        assert_eq!(
+            SceneConfig::from_json(r#"{"depth_noise": null}"#).unwrap(),
+            SceneConfig::default()
+        );
+        for (text, needle) in [
+            (r#"{"depth_noise": {"sigma": 1}}"#, "unknown field `sigma`"),
+            (r#"{"depth_noise": {"sigma_a_m": "big"}}"#, "invalid type"),
+            (r#"{"depth_noise": 0.5}"#, "invalid type"),
+            (
+                r#"{"depth_noise": {"sigma_a_m": -1}}"#,
+                "`sigma_a_m` must be >= 0, got -1",
+            ),
+        ] {
+            match SceneConfig::from_json(text) {
+                Err(SceneError::InvalidConfig {
+                    field: "depth_noise",
+                    reason,
+                }) => assert!(reason.contains(needle), "{text}: {reason}"),
+                other => panic!("{text}: {other:?}"),
+            }
+        }
     }
 }

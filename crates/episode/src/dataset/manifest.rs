@@ -103,6 +103,25 @@ impl Manifest {
             .collect()
     }
 
+    /// The shards a complete dump of this manifest's range holds, in order, as
+    /// `(file, first_index, end_index)`: `scene_count` scenes from `first_index` on,
+    /// `shard_size` per shard (the last one may hold fewer), files numbered from 0.
+    #[must_use]
+    pub fn planned_shards(&self) -> Vec<(String, u64, u64)> {
+        let size = self.shard_size.max(1);
+        let end = self.first_index.saturating_add(self.scene_count);
+        (0..self.scene_count.div_ceil(size))
+            .map(|k| {
+                let first = self.first_index.saturating_add(k.saturating_mul(size));
+                (
+                    shard_file_name(k),
+                    first,
+                    first.saturating_add(size).min(end),
+                )
+            })
+            .collect()
+    }
+
     /// The shard holding scene `index`.
     #[must_use]
     pub fn shard_of(&self, index: u64) -> Option<(usize, &ShardEntry)> {
