@@ -3,6 +3,9 @@
 ``model`` (the CNN-LSTM and its heads), ``streams`` (losses per question stream and δ),
 ``rl`` (ε-greedy and Q targets), ``train``, ``evaluate``, ``plots`` and ``demo`` each hold
 one step of the method; ``envs`` builds the environment and ``checkpoint`` saves and loads.
+``data`` is a ``torch.utils.data.IterableDataset`` of a dump's (or live) frames for users'
+own models, ``record`` writes evaluation episodes as MCAP files for Foxglove, and
+``output_lock`` keeps one writer per run directory and evaluation output.
 """
 
 from circumspect_train.checkpoint import CheckpointError

@@ -23,7 +23,10 @@ Holm's correction across the baselines (``stats.py``). Written under ``--out``:
   with the comparisons and the action histograms per frame);
 - ``success.png`` (the paper's Figure 3, with 95 % bands), ``delta.png`` and
   ``trajectories.png`` (a few scenes from above: each policy's views in order and what it
-  enumerated at two frames, against the true objects).
+  enumerated at two frames, against the true objects);
+- with ``--record K``, ``recordings/<policy>/episode-XXXX.mcap``: the first K episodes of every
+  policy as Foxglove recordings (``record.py``: per frame the view, its pose and calibration,
+  the true and the enumerated objects, δ and S).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from __future__ import annotations
 import csv
 import json
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -82,6 +86,12 @@ class EvalArgs:
     """Position tolerance of a correct enumerated object, metres (episodes.csv, comparisons)."""
     trajectories: int = 4
     """Scenes shown in trajectories.png (0: no plot)."""
+    record: int = 0
+    """Episodes per policy (the first K) written as Foxglove MCAP files to
+    OUT/recordings/<policy>/episode-XXXX.mcap: per frame (log time frame × 1 s) the view (rgb,
+    depth, mask), its pose (/tf) and calibration, the true (/scene) and enumerated (/predicted)
+    objects in the world frame, and δ and S (/metrics). The random policy's are its first
+    seed's run. 0: none."""
     replicates: int = 4000
     """Bootstrap replicates."""
     source: str = "live"
@@ -147,12 +157,14 @@ def evaluate_policy(
     taus: tuple[float, ...] = TAUS,
     keep_trajectories: int = 0,
     policy_seed: int | None = None,
+    keep_frames: bool = False,
 ) -> dict[str, Any]:
     """Per-episode and per-frame success rate (at ``tau`` and every τ of ``taus``), δ, stream
     and enumerate metrics and actions of ``policy`` over ``rounds`` batches of the env's
     scenes from ``env.reset(seed=seed)`` on; the random policy draws from ``policy_seed``
     (default ``seed``). With ``keep_trajectories`` > 0, the views and the enumerated objects
-    of that many first episodes are kept too."""
+    of that many first episodes are kept too; with ``keep_frames`` also their scene, every
+    frame's observation (rgb, depth, mask), S and δ, and the actions (``record.py``)."""
     model.eval()
     model.use_batch_statistics()
     rig = rig_for(model.config, env, device)
@@ -173,8 +185,10 @@ def evaluate_policy(
         visited: torch.Tensor | None = None
         kept = [
             {"scene_index": sc.index, "views": [], "predicted": [], "truth": []}
+            | ({"scene": sc, "rgb": [], "depth": [], "mask": [], "success": [], "delta": [], "actions": []}
+               if keep_frames else {})
             for sc in (env.scenes()[: max(0, keep_trajectories - r * batch)])
-        ]
+        ]  # fmt: skip
         for i in range(steps):
             lab = streams.frame_labels(labels, model.config.resolution, device)
             visited = visit(visited, labels, rig)
@@ -195,10 +209,17 @@ def evaluate_policy(
                 traj["views"].append(int(labels["view"][b]))
                 traj["predicted"].append(preds[b].tolist())
                 traj["truth"].append(truths[b].tolist())
+                if keep_frames:
+                    for key in ("rgb", "depth", "mask"):
+                        traj[key].append(np.array(obs[key][b]))
+                    traj["success"].append(float(success[r * batch + b, i]))
+                    traj["delta"].append(float(deltas[r * batch + b, i]))
             if i == steps - 1:
                 break
             actions = choose_actions(policy, out, env, model, state, views, visited, rig, rng, device)
             actions_taken[rows, i] = actions
+            for b, traj in enumerate(kept if keep_frames else []):
+                traj["actions"].append(int(actions[b]))
             obs, labels = env.step(actions)
             previous = views
         trajectories += kept
@@ -354,6 +375,8 @@ def evaluate(args: EvalArgs) -> dict[str, Any]:
     evaluation at a time writes to an ``--out`` directory (a second one fails at once)."""
     if args.random_seeds < 1:
         raise ValueError(f"random_seeds must be at least 1, got {args.random_seeds}")
+    if args.record < 0:
+        raise ValueError(f"record must be at least 0, got {args.record}")
     with output_lock.exclusive(Path(args.out), "circumspect-eval"):
         return _evaluate(args)
 
@@ -401,6 +424,7 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
     }
     per_episode: dict[str, dict[str, np.ndarray]] = {}
     trajectories: dict[str, list[dict[str, Any]]] = {}
+    write_recordings = _recorder(args, env, ckpt_path) if args.record else None
     for policy in args.policies:
         t0 = time.perf_counter()
         seeds = range(args.random_seeds) if policy == "random" else range(1)
@@ -414,8 +438,9 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
                 args.tau,
                 device,
                 args.progress,
-                keep_trajectories=args.trajectories if k == 0 else 0,
+                keep_trajectories=max(args.trajectories, args.record) if k == 0 else 0,
                 policy_seed=args.seed + k,
+                keep_frames=args.record > 0 and k == 0,
             )  # fmt: skip
             for k in seeds
         ]
@@ -430,9 +455,11 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
                 "trajectories": runs[0]["trajectories"],
             }
         per_episode[policy] = {"success": run["success"], "delta": run["delta"]}
-        trajectories[policy] = run["trajectories"]
         results["policies"][policy] = summarise(run, clusters, env.n_actions, args.replicates)
         results["seconds"][policy] = time.perf_counter() - t0
+        if write_recordings is not None:  # now, so that one policy's frames are held at a time
+            write_recordings(policy, run["trajectories"])
+        trajectories[policy] = run["trajectories"][: args.trajectories]
     results["comparisons"] = compare(per_episode, clusters, args.replicates)
     out_dir = Path(args.out)
     write_results(results, per_episode, out_dir)
@@ -446,6 +473,18 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
         scenes = env_scenes(env, args.seed, min(args.trajectories, num_envs))
         plot_trajectories(scenes, trajectories, env.config, out_dir / "trajectories.png", title)
     return results
+
+
+def _recorder(args: EvalArgs, env: cs.BatchEnv, ckpt_path: Path) -> Callable[[str, list[dict[str, Any]]], Any]:
+    """``write(policy, trajectories)``: that policy's ``--record`` files (``record.py``, which
+    needs the mcap packages; imported only when recording, and before any episode runs)."""
+    from circumspect_train import record
+
+    meta = {"split": args.split, "seed": str(args.seed), "checkpoint": str(ckpt_path)}
+    out = Path(args.out) / "recordings"
+    return lambda policy, kept: record.write_recordings(
+        out, {policy: kept}, args.record, env.config, env.actions, args.tau, meta
+    )
 
 
 def env_scenes(env: cs.BatchEnv, seed: int, count: int) -> list[cs.Scene]:
