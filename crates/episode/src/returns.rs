@@ -1,6 +1,6 @@
 //! Per-step rewards and Monte-Carlo returns from the summed stream losses of each env.
 //!
-//! Paper §III-C: the uncertainty `δ_i` is the sum over output streams of an env's loss after
+//! As defined in docs/spec.md: the uncertainty `δ_i` is the sum over output streams of an env's loss after
 //! frame `i` (`i = 0..T−1`). The action taken after frame `i` earns `r_i = δ_i − δ_{i+1}`
 //! (the reduction of uncertainty it bought), and the Q-head is regressed on the undiscounted
 //! or discounted Monte-Carlo return `G_i = Σ_{t=0}^{T−2−i} γ^t r_{i+t}`, `i = 0..T−2`.

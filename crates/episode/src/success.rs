@@ -1,7 +1,7 @@
-//! The success rate of object enumeration: `S = C / (P + G − C)` (paper §IV-A).
+//! The success rate of object enumeration: `S = C / (P + G − C)` (docs/spec.md).
 //!
 //! `P` objects were predicted and `G` exist. Predictions are paired with ground truth by the
-//! Hungarian method on Euclidean position distance (minimum total distance, as the paper's
+//! Hungarian method on Euclidean position distance (minimum total distance, as the
 //! enumerating stream is trained), using [`crate::linear_sum_assignment`]. A pair is correct
 //! when shape and colour agree and the position error is below the tolerance τ (default
 //! [`DEFAULT_TOLERANCE_M`]). Unpaired predictions and unpaired objects, like wrong pairs,
@@ -16,7 +16,7 @@
 use crate::assignment::{LsapSolver, Objective};
 use crate::EpisodeError;
 
-/// The paper's position tolerance τ for a correct match, in metres.
+/// The default position tolerance τ (docs/spec.md) for a correct match, in metres.
 pub const DEFAULT_TOLERANCE_M: f32 = 0.1;
 
 /// One object, predicted or true: class indices and a world-frame position.
@@ -128,7 +128,7 @@ where
 }
 
 /// Per-env success rates for a batch; [`match_counts_batch`] then
-/// [`MatchCounts::success_rate`]. Average them for the paper's per-step curve.
+/// [`MatchCounts::success_rate`]. Average them for the per-frame curve.
 ///
 /// # Errors
 /// As [`match_counts_batch`].

@@ -1,4 +1,4 @@
-"""Evaluate a trained model on held-out scenes under several camera policies (paper §IV-A).
+"""Evaluate a trained model on held-out scenes under several camera policies (docs/spec.md, docs/learning.md).
 
 For each policy — ``random``, ``static+1``, ``static+2``, ``static+5``, ``greedy`` (argmax Q)
 and ``oracle`` (peek every action, take the one whose next frame gives the lowest true δ) —
@@ -21,7 +21,7 @@ Holm's correction across the baselines (``stats.py``). Written under ``--out``:
   frame 1..T (S at τ = ``--tau``), the raw results behind every number;
 - ``success.csv`` (S per policy, τ and frame), ``streams.csv``, ``eval.json`` (everything,
   with the comparisons and the action histograms per frame);
-- ``success.png`` (the paper's Figure 3, with 95 % bands), ``delta.png`` and
+- ``success.png`` (S against frames seen, with 95 % bands), ``delta.png`` and
   ``trajectories.png`` (a few scenes from above: each policy's views in order and what it
   enumerated at two frames, against the true objects);
 - with ``--record K``, ``recordings/<policy>/episode-XXXX.mcap``: the first K episodes of every

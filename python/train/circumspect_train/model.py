@@ -1,4 +1,4 @@
-"""The CNN-LSTM scene model with its seven stream heads and the Q head (paper §III-B).
+"""The CNN-LSTM scene model with its seven stream heads and the Q head (docs/learning.md).
 
 One call of :meth:`SceneModel.step` consumes one RGB-D frame per env, advances the LSTM
 state (and, with the per-pair readout, the pair memory of ``perception.py``) and returns the
@@ -116,7 +116,7 @@ PAPER_DESIGN = {
     "q_detach": False,
     "dueling": False,
 }
-"""The fields that make a preset the paper's design rather than ours (paper §III-B, C)."""
+"""The fields that make a preset the paper's design rather than ours (docs/learning.md)."""
 
 PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(

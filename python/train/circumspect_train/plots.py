@@ -1,5 +1,5 @@
-"""The evaluation's figures: the paper's Figure 3 (enumerate success rate against frames seen,
-one line per policy, with 95 % bands), the same axes for the total loss δ, and a top-down view
+"""The evaluation's figures: the enumerate success rate S against frames seen
+(one line per policy, with 95 % bands), the same axes for the total loss δ, and a top-down view
 of a few scenes with each policy's camera path and what it enumerated."""
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def plot_curves(curves: dict[str, Curve], path: Path, title: str, ylabel: str, y
 
 
 def plot_success(success: dict[str, Curve], path: Path, title: str) -> None:
-    """Success rate against frames seen (the paper's Figure 3), with 95 % bands."""
+    """Success rate against frames seen, with 95 % bands."""
     tops = [max(band[1]) if band is not None else max(v) for v, band in success.values() if v]
     top = max(tops, default=1.0)
     plot_curves(success, path, title, "success rate S (enumerate, τ = 0.1 m)", (0.0, max(0.05, min(1.0, 1.1 * top))))

@@ -1,6 +1,6 @@
 """Where to look next: the ε schedule, ε-greedy actions, and the Q head's targets.
 
-Paper §III-C: ε_j = decay · ε_{j−1}, ε_0 = 1, with j counting training episodes (each env
+As defined in docs/spec.md: ε_j = decay · ε_{j−1}, ε_0 = 1, with j counting training episodes (each env
 of a batch runs one episode per update, so after j updates every env has run j episodes
 and all envs share ε_j). The action taken after frame i earns r_i = δ_i − δ_{i+1}. The Q
 head is regressed with a squared error on one of three targets (:data:`Q_TARGETS`):

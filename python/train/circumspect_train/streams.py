@@ -1,7 +1,7 @@
 """Per-env losses of the seven question streams, their sum δ, and the stream metrics.
 
 Every loss here is a tensor [B] (one value per env) so that δ_i, the uncertainty of env b
-after frame i (paper §III-C), is the plain sum over streams. The enumerate stream has two
+after frame i (docs/spec.md), is the plain sum over streams. The enumerate stream has two
 losses, one per design of its head (``ModelConfig.enumerate_head``):
 
 - ``decoder`` (the paper's): the decoder's first G outputs are paired with the G true
@@ -306,7 +306,7 @@ def stream_losses(out: HeadOutputs, lab: FrameLabels, screen_uv_visible_only: bo
 
 
 def delta(losses: dict[str, torch.Tensor]) -> torch.Tensor:
-    """δ [B]: the sum of the stream losses of each env (paper §III-C)."""
+    """δ [B]: the sum of the stream losses of each env (docs/spec.md)."""
     return torch.stack(list(losses.values()), dim=0).sum(dim=0)
 
 

@@ -1,4 +1,4 @@
-"""Train the scene model and its Q head together on live episodes (paper §III-C).
+"""Train the scene model and its Q head together on live episodes (docs/learning.md).
 
 Each update runs one batch of ``num_envs`` episodes of T = ``steps`` frames. At every frame
 the model sees the current RGB-D image, every stream's per-env loss is computed and summed
