@@ -438,42 +438,139 @@ def run_episode(
 
 def train(args: Args) -> Path:
     """Run (or resume) a training run; returns its directory."""
-    if args.num_envs < 2:
-        raise ValueError("num_envs must be at least 2 (batchnorm over the batch of envs)")
-    if args.updates < 1:
-        raise ValueError(f"updates must be at least 1, got {args.updates}")
+    _check_args(args)
     ranks = init_distributed()
+    if args.source != "live" and ranks.world_size > 1:
+        raise ValueError("distributed training needs source='live' (a dataset has one scene sequence)")
     device = pick_device(args.device, ranks.local_rank)
     if device.type == "cuda":
         torch.cuda.set_device(device)
     torch.set_num_threads(args.threads)
-    name = run_name(args)
-    run_dir = Path(args.runs_dir) / name
+    run_dir = Path(args.runs_dir) / run_name(args)
     if not ranks.is_main:
         return _train(args, ranks, device, run_dir)
     with output_lock.exclusive(run_dir, "circumspect-train run"):  # one writer per run directory
         return _train(args, ranks, device, run_dir)
 
 
-def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path:
-    """:func:`train` once the run directory is this process's to write."""
-    ckpt_path = run_dir / "checkpoint.pt"
-    metrics_path = run_dir / "metrics.jsonl"
-
-    # Seeding: identical weights on every rank, exploration and scenes per rank.
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
-    torch.backends.cudnn.deterministic = args.torch_deterministic
-    action_rng = torch.Generator().manual_seed(args.seed * 1000 + ranks.rank)
-
-    groups = args.env_groups if args.source == "live" else 1
+def _check_args(args: Args) -> None:
+    """Reject arguments no run can start with."""
+    if args.num_envs < 2:
+        raise ValueError("num_envs must be at least 2 (batchnorm over the batch of envs)")
+    if args.updates < 1:
+        raise ValueError(f"updates must be at least 1, got {args.updates}")
+    groups = env_groups(args)
     if groups < 1 or args.num_envs % groups or args.num_envs // groups < 2:
         raise ValueError(
             f"env_groups must divide num_envs into groups of at least 2 envs (batchnorm), "
             f"got num_envs={args.num_envs}, env_groups={args.env_groups}"
         )
-    envs = [
+    if args.q_target not in rl.Q_TARGETS:
+        raise ValueError(f"unknown q_target {args.q_target!r}; choose one of {rl.Q_TARGETS}")
+    if args.peek_frames < 0:
+        raise ValueError(f"peek_frames must be >= 0, got {args.peek_frames}")
+
+
+def env_groups(args: Args) -> int:
+    """The env groups a run uses: ``args.env_groups`` on live scenes, 1 on a dataset."""
+    return args.env_groups if args.source == "live" else 1
+
+
+def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path:
+    """:func:`train` once the run directory is this process's to write: set-up, then the
+    update loop."""
+    action_rng = _seed(args, ranks)
+    envs = _build_envs(args)
+    model = SceneModel(_model_config(args, envs[0])).to(device)
+    rig = rig_for(model.config, envs[0], device)
+    w_exists = exists_weight(args, model.config)
+    optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr)
+    start_update = _resume(args, ranks, run_dir, device, model, optimizer, action_rng) if args.resume else 0
+    if args.source != "live":
+        for _ in range(start_update):  # a resumed run continues after the scenes it has seen
+            envs[0].reset()
+    net: torch.nn.Module = model
+    if ranks.world_size > 1:
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    run_log = _open_run_dir(args, run_dir, start_update) if ranks.is_main else None
+
+    def save(update: int) -> None:
+        _save_checkpoint(args, ranks, run_dir, model, optimizer, action_rng, update)
+
+    timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0, "total": 0.0}
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="env") if len(envs) > 1 else None
+    started = time.perf_counter()
+    bar = tqdm(
+        range(start_update, args.updates),
+        initial=start_update,
+        total=args.updates,
+        disable=not (args.progress and ranks.is_main),
+        desc=run_dir.name,
+        dynamic_ncols=True,
+    )
+    update = start_update
+    for update in bar:
+        if args.max_minutes is not None and time.perf_counter() - started > 60 * args.max_minutes:
+            break
+        model.train()
+        t_update = time.perf_counter()
+        timer_before = dict(timer)
+        eps = rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor)
+        obs_labels = _reset_envs(args, ranks, envs, update, timer)
+        peek_at = _peek_frames(args, action_rng)
+        episode = run_episode(
+            net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
+            args.screen_uv_visible_only,
+        )  # fmt: skip
+        losses = _losses(args, episode, w_exists, device)
+        loss = losses.supervised + args.q_coef * losses.q
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
+        optimizer.step()
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        dt = time.perf_counter() - t_update
+        timer["total"] += dt
+        done = update + 1
+        if run_log is not None:
+            shares = {key: (timer[key] - timer_before[key]) / dt for key in ("env", "env_busy", "peek")}
+            run_log.write(done, _scalars(args, ranks, episode, losses, float(grad_norm), eps, done, dt, shares))
+        bar.set_postfix(delta=f"{losses.supervised.item():.2f}", q=f"{losses.q.item():.3f}", eps=f"{eps:.3f}")
+        if done % args.checkpoint_every == 0 or done == args.updates:
+            save(done)
+    else:
+        update = args.updates
+    if update < args.updates:  # stopped by max_minutes
+        save(update)
+    bar.close()
+    if pool is not None:
+        pool.shutdown()
+
+    in_sync = _ranks_in_sync(model, ranks)
+    if run_log is not None:
+        _write_summary(args, ranks, run_dir, envs, device, timer, start_update, update, in_sync)
+        run_log.close()
+    if ranks.world_size > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return run_dir
+
+
+def _seed(args: Args, ranks: Rank) -> torch.Generator:
+    """Seed the global RNGs (the same on every rank: identical initial weights) and return
+    this rank's exploration generator (exploration differs per rank)."""
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    return torch.Generator().manual_seed(args.seed * 1000 + ranks.rank)
+
+
+def _build_envs(args: Args) -> list[cs.BatchEnv]:
+    """The run's env groups (:func:`env_groups`), ``num_envs / groups`` envs each."""
+    groups = env_groups(args)
+    return [
         make_env(
             setup=args.setup,
             num_envs=args.num_envs // groups,
@@ -490,202 +587,240 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         for _ in range(groups)
     ]
 
-    def batch_seed(update: int, group: int) -> int:
+
+def _model_config(args: Args, env: cs.BatchEnv) -> ModelConfig:
+    """:func:`model_config_from_args` fitted to ``env``'s actions, views and camera rings."""
+    scene_config = env.config
+    n_rings = max(1, len(scene_config.elevations_deg))
+    return model_config_from_args(args, env.n_actions, scene_config.n_views, n_rings)
+
+
+def _resume(
+    args: Args,
+    ranks: Rank,
+    run_dir: Path,
+    device: torch.device,
+    model: SceneModel,
+    optimizer: torch.optim.Optimizer,
+    action_rng: torch.Generator,
+) -> int:
+    """Load the run's checkpoint into the model, the optimizer and every RNG (this rank's
+    states; the last saved rank's where the checkpoint has fewer); returns its update."""
+    ckpt_path = run_dir / "checkpoint.pt"
+    payload = checkpoint.load(ckpt_path, map_location=device)
+    checkpoint.load_model_state(model, payload, ckpt_path)
+    checkpoint.load_optimizer_state(optimizer, payload, ckpt_path)
+    start_update = int(payload["state"]["update"])
+    set_rng_states(payload["state"]["rng"][min(ranks.rank, len(payload["state"]["rng"]) - 1)], action_rng)
+    if ranks.is_main:
+        print(f"resuming {run_dir} at update {start_update} of {args.updates}", file=sys.stderr, flush=True)
+    return start_update
+
+
+class RunLog:
+    """A run's per-update scalars: TensorBoard and ``metrics.jsonl`` (the main rank's)."""
+
+    def __init__(self, writer: SummaryWriter, metrics_path: Path) -> None:
+        self.writer = writer
+        self.metrics_path = metrics_path
+
+    def write(self, update: int, scalars: dict[str, float]) -> None:
+        for key, value in scalars.items():
+            self.writer.add_scalar(key, value, update)
+        with self.metrics_path.open("a") as fh:
+            fh.write(json.dumps({"update": update, **scalars}) + "\n")
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def _open_run_dir(args: Args, run_dir: Path, start_update: int) -> RunLog:
+    """Prepare the run directory for writing: args.json, TensorBoard (its steps after
+    ``start_update`` purged on a resume, its old logs removed otherwise) and metrics.jsonl
+    (cut back to ``start_update`` on a resume, emptied otherwise)."""
+    metrics_path = run_dir / "metrics.jsonl"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not args.resume:
+        # A fresh run under an existing name replaces that run (its checkpoint and
+        # metrics are overwritten below): its old TensorBoard logs would show beside the
+        # new ones under the same steps.
+        for old in run_dir.glob("events.out.tfevents.*"):
+            old.unlink()
+    (run_dir / "args.json").write_text(json.dumps(asdict(args), indent=2))
+    writer = SummaryWriter(str(run_dir), purge_step=start_update if args.resume else None)
+    kept = []
+    if args.resume and metrics_path.is_file():
+        kept = [line for line in metrics_path.read_text().splitlines() if json.loads(line)["update"] <= start_update]
+    metrics_path.write_text("".join(line + "\n" for line in kept))
+    writer.add_text("args", "\n".join(f"{k}: {v}" for k, v in asdict(args).items()), start_update)
+    return RunLog(writer, metrics_path)
+
+
+def _save_checkpoint(
+    args: Args,
+    ranks: Rank,
+    run_dir: Path,
+    model: SceneModel,
+    optimizer: torch.optim.Optimizer,
+    action_rng: torch.Generator,
+    update: int,
+) -> None:
+    """Write the checkpoint after ``update`` updates, with every rank's RNG states (a
+    collective: every rank calls it; the main rank writes)."""
+    states = [rng_states(action_rng)]
+    if ranks.world_size > 1:
+        gathered: list[Any] = [None] * ranks.world_size
+        dist.all_gather_object(gathered, states[0])
+        states = gathered
+    if ranks.is_main:
+        state = {
+            "update": update,
+            "episodes": update * args.num_envs * ranks.world_size,
+            "epsilon": rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor),
+            "rng": states,
+            "args": asdict(args),
+            "world_size": ranks.world_size,
+        }
+        checkpoint.save(run_dir / "checkpoint.pt", model, model.config, optimizer, state)
+
+
+def _reset_envs(
+    args: Args, ranks: Rank, envs: list[cs.BatchEnv], update: int, timer: dict[str, float]
+) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """Start update ``update``'s episodes: every env group on its own scenes (live), or the
+    dataset's next batch. The model waits for resets (they are not overlapped), so their
+    time counts as both env time and env busy time."""
+    t0 = time.perf_counter()
+    if args.source == "live":
+        groups = len(envs)
         # Group g of rank r is slot r·G + g of G·world_size: every (update, rank, group)
         # gets its own scenes, and with one group this is the rank's seed as before.
-        return scene_seed(args.seed, update, ranks.rank * groups + group, ranks.world_size * groups)
+        obs_labels = [
+            env.reset(seed=scene_seed(args.seed, update, ranks.rank * groups + g, ranks.world_size * groups))
+            for g, env in enumerate(envs)
+        ]
+    else:  # a dataset holds one seed's scenes: walk them in order
+        obs_labels = [envs[0].reset()]
+    reset_seconds = time.perf_counter() - t0
+    timer["env"] += reset_seconds
+    timer["env_busy"] += reset_seconds
+    return obs_labels
 
-    if args.q_target not in rl.Q_TARGETS:
-        raise ValueError(f"unknown q_target {args.q_target!r}; choose one of {rl.Q_TARGETS}")
-    if args.peek_frames < 0:
-        raise ValueError(f"peek_frames must be >= 0, got {args.peek_frames}")
-    scene_config = envs[0].config
-    n_rings = max(1, len(scene_config.elevations_deg))
-    config = model_config_from_args(args, envs[0].n_actions, scene_config.n_views, n_rings)
-    model = SceneModel(config).to(device)
-    rig = rig_for(config, envs[0], device)
-    w_exists = exists_weight(args, config)
-    optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr)
-    start_update = 0
-    if args.resume:
-        payload = checkpoint.load(ckpt_path, map_location=device)
-        checkpoint.load_model_state(model, payload, ckpt_path)
-        checkpoint.load_optimizer_state(optimizer, payload, ckpt_path)
-        start_update = int(payload["state"]["update"])
-        set_rng_states(payload["state"]["rng"][min(ranks.rank, len(payload["state"]["rng"]) - 1)], action_rng)
-        if ranks.is_main:
-            print(f"resuming {run_dir} at update {start_update} of {args.updates}", file=sys.stderr, flush=True)
-    if args.source != "live":
-        if ranks.world_size > 1:
-            raise ValueError("distributed training needs source='live' (a dataset has one scene sequence)")
-        for _ in range(start_update):  # a resumed run continues after the scenes it has seen
-            envs[0].reset()
-    net: torch.nn.Module = model
-    if ranks.world_size > 1:
-        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
 
-    writer = None
-    if ranks.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        if not args.resume:
-            # A fresh run under an existing name replaces that run (its checkpoint and
-            # metrics are overwritten below): its old TensorBoard logs would show beside the
-            # new ones under the same steps.
-            for old in run_dir.glob("events.out.tfevents.*"):
-                old.unlink()
-        (run_dir / "args.json").write_text(json.dumps(asdict(args), indent=2))
-        writer = SummaryWriter(str(run_dir), purge_step=start_update if args.resume else None)
-        kept = []
-        if args.resume and metrics_path.is_file():
-            kept = [
-                line for line in metrics_path.read_text().splitlines() if json.loads(line)["update"] <= start_update
-            ]
-        metrics_path.write_text("".join(line + "\n" for line in kept))
-        writer.add_text("args", "\n".join(f"{k}: {v}" for k, v in asdict(args).items()), start_update)
+def _peek_frames(args: Args, action_rng: torch.Generator) -> frozenset[int]:
+    """The frames of this update's episodes whose every action is peeked (``q_target=peek``)."""
+    if args.q_target == "peek" and args.peek_frames:
+        order = torch.randperm(args.steps - 1, generator=action_rng)[: args.peek_frames]
+        return frozenset(int(i) for i in order)
+    return frozenset()
 
-    def save(update: int) -> None:
-        states = [rng_states(action_rng)]
-        if ranks.world_size > 1:
-            gathered: list[Any] = [None] * ranks.world_size
-            dist.all_gather_object(gathered, states[0])
-            states = gathered
-        if ranks.is_main:
-            state = {
-                "update": update,
-                "episodes": update * args.num_envs * ranks.world_size,
-                "epsilon": rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor),
-                "rng": states,
-                "args": asdict(args),
-                "world_size": ranks.world_size,
-            }
-            checkpoint.save(ckpt_path, model, config, optimizer, state)
 
-    timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0, "total": 0.0}
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="env") if groups > 1 else None
-    started = time.perf_counter()
-    bar = tqdm(
-        range(start_update, args.updates),
-        initial=start_update,
-        total=args.updates,
-        disable=not (args.progress and ranks.is_main),
-        desc=run_dir.name,
-        dynamic_ncols=True,
-    )
-    update = start_update
-    for update in bar:
-        if args.max_minutes is not None and time.perf_counter() - started > 60 * args.max_minutes:
-            break
-        model.train()
-        t_update = time.perf_counter()
-        env_before, busy_before, peek_before = timer["env"], timer["env_busy"], timer["peek"]
-        eps = rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor)
-        t0 = time.perf_counter()
-        if args.source == "live":
-            obs_labels = [env.reset(seed=batch_seed(update, g)) for g, env in enumerate(envs)]
-        else:  # a dataset holds one seed's scenes: walk them in order
-            obs_labels = [envs[0].reset()]
-        reset_seconds = time.perf_counter() - t0
-        timer["env"] += reset_seconds  # the model waits for resets: they are not overlapped
-        timer["env_busy"] += reset_seconds
-        peek_at: frozenset[int] = frozenset()
-        if args.q_target == "peek" and args.peek_frames:
-            order = torch.randperm(args.steps - 1, generator=action_rng)[: args.peek_frames]
-            peek_at = frozenset(int(i) for i in order)
-        episode = run_episode(
-            net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
-            args.screen_uv_visible_only,
-        )  # fmt: skip
-        per_stream, deltas, last_frame = episode.per_stream, episode.deltas, episode.metrics
-        returns = torch.as_tensor(rl.q_targets(deltas.detach().T.cpu().numpy(), args.gamma), device=device)
-        supervised = deltas.mean() + (w_exists - 1.0) * per_stream["exists"].mean()
-        if episode.dense is not None:
-            supervised = supervised + args.dense_weight * episode.dense.mean()
-        if args.q_target == "peek":
-            if episode.peek_q is None or episode.peek_targets is None:
-                q_loss = deltas.new_zeros(())
-            else:
-                q_loss = rl.q_loss(episode.peek_q, episode.peek_targets)
-        elif args.q_target == "advantage":
-            q_loss = rl.q_loss(episode.q_taken, rl.advantage_targets(returns))
+class Losses(NamedTuple):
+    """One update's losses."""
+
+    supervised: torch.Tensor
+    """Mean δ, the exists stream weighted, plus the weighted dense loss."""
+    q: torch.Tensor
+    """The Q loss on ``args.q_target``'s targets."""
+    returns: torch.Tensor
+    """The Monte-Carlo returns [B, T−1] of the episode's rewards."""
+
+
+def _losses(args: Args, episode: Episode, w_exists: float, device: torch.device) -> Losses:
+    """The supervised and the Q loss of ``episode`` (with graph)."""
+    deltas = episode.deltas
+    returns = torch.as_tensor(rl.q_targets(deltas.detach().T.cpu().numpy(), args.gamma), device=device)
+    supervised = deltas.mean() + (w_exists - 1.0) * episode.per_stream["exists"].mean()
+    if episode.dense is not None:
+        supervised = supervised + args.dense_weight * episode.dense.mean()
+    if args.q_target == "peek":
+        if episode.peek_q is None or episode.peek_targets is None:
+            q_loss = deltas.new_zeros(())
         else:
-            q_loss = rl.q_loss(episode.q_taken, returns)
-        loss = supervised + args.q_coef * q_loss
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
-        optimizer.step()
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-        dt = time.perf_counter() - t_update
-        timer["total"] += dt
-        done = update + 1
-
-        if writer is not None:
-            scalars = {f"losses/{stream}": values.mean().item() for stream, values in per_stream.items()}
-            if episode.dense is not None:
-                scalars["losses/dense"] = episode.dense.mean().item()
-            scalars |= {
-                "losses/supervised": supervised.item(),
-                "losses/q": q_loss.item(),
-                "losses/delta_first_frame": deltas[0].mean().item(),
-                "losses/delta_last_frame": deltas[-1].mean().item(),
-                "losses/grad_norm": float(grad_norm),
-                "charts/epsilon": eps,
-                "charts/episodes": done * args.num_envs * ranks.world_size,
-                "charts/return_mean": returns.mean().item(),
-                "charts/q_target_corr": q_target_correlation(episode),
-                "charts/episodes_per_s": args.num_envs * ranks.world_size / dt,
-                "charts/env_time_share": (timer["env"] - env_before) / dt,
-                "charts/env_busy_share": (timer["env_busy"] - busy_before) / dt,
-                "charts/peek_share": (timer["peek"] - peek_before) / dt,
-                "charts/train_count_acc_last_frame": float(last_frame["count_acc"].mean()),
-                "charts/train_exists_acc_last_frame": float(last_frame["exists_acc"].mean()),
-                "charts/train_exists_pairs_acc_last_frame": float(last_frame["exists_pairs_acc"].mean()),
-            }
-            for key, value in scalars.items():
-                writer.add_scalar(key, value, done)
-            with metrics_path.open("a") as fh:
-                fh.write(json.dumps({"update": done, **scalars}) + "\n")
-        bar.set_postfix(delta=f"{supervised.item():.2f}", q=f"{q_loss.item():.3f}", eps=f"{eps:.3f}")
-        if done % args.checkpoint_every == 0 or done == args.updates:
-            save(done)
+            q_loss = rl.q_loss(episode.peek_q, episode.peek_targets)
+    elif args.q_target == "advantage":
+        q_loss = rl.q_loss(episode.q_taken, rl.advantage_targets(returns))
     else:
-        update = args.updates
-    if update < args.updates:  # stopped by max_minutes
-        save(update)
-    bar.close()
-    if pool is not None:
-        pool.shutdown()
+        q_loss = rl.q_loss(episode.q_taken, returns)
+    return Losses(supervised, q_loss, returns)
 
-    in_sync = True
-    if ranks.world_size > 1:
-        checksum = torch.stack([p.detach().double().sum() for p in model.parameters()]).sum().reshape(1)
-        gathered_sums = [torch.zeros_like(checksum) for _ in range(ranks.world_size)]
-        dist.all_gather(gathered_sums, checksum)
-        in_sync = all(torch.equal(g, gathered_sums[0]) for g in gathered_sums)
-    if ranks.is_main:
-        episodes = (update - start_update) * args.num_envs * ranks.world_size
-        summary = {
-            "updates": update,
-            "episodes_this_session": episodes,
-            "seconds": timer["total"],
-            "episodes_per_s": episodes / timer["total"] if timer["total"] else 0.0,
-            "env_time_share": timer["env"] / timer["total"] if timer["total"] else 0.0,
-            "env_busy_share": timer["env_busy"] / timer["total"] if timer["total"] else 0.0,
-            "peek_share": timer["peek"] / timer["total"] if timer["total"] else 0.0,
-            "env_groups": groups,
-            "view_cache_hit_share": view_cache_hit_share(envs),
-            "world_size": ranks.world_size,
-            "ranks_in_sync": in_sync,
-            "device": str(device),
-        }
-        (run_dir / "train_summary.json").write_text(json.dumps(summary, indent=2))
-        if writer is not None:
-            writer.close()
-    if ranks.world_size > 1:
-        dist.barrier()
-        dist.destroy_process_group()
-    return run_dir
+
+def _scalars(
+    args: Args,
+    ranks: Rank,
+    episode: Episode,
+    losses: Losses,
+    grad_norm: float,
+    eps: float,
+    done: int,
+    dt: float,
+    shares: dict[str, float],
+) -> dict[str, float]:
+    """The scalars logged after update ``done`` (which took ``dt`` seconds, ``shares`` of
+    them waiting for envs, envs busy and peeking)."""
+    per_stream, deltas, last_frame = episode.per_stream, episode.deltas, episode.metrics
+    scalars = {f"losses/{stream}": values.mean().item() for stream, values in per_stream.items()}
+    if episode.dense is not None:
+        scalars["losses/dense"] = episode.dense.mean().item()
+    return scalars | {
+        "losses/supervised": losses.supervised.item(),
+        "losses/q": losses.q.item(),
+        "losses/delta_first_frame": deltas[0].mean().item(),
+        "losses/delta_last_frame": deltas[-1].mean().item(),
+        "losses/grad_norm": grad_norm,
+        "charts/epsilon": eps,
+        "charts/episodes": done * args.num_envs * ranks.world_size,
+        "charts/return_mean": losses.returns.mean().item(),
+        "charts/q_target_corr": q_target_correlation(episode),
+        "charts/episodes_per_s": args.num_envs * ranks.world_size / dt,
+        "charts/env_time_share": shares["env"],
+        "charts/env_busy_share": shares["env_busy"],
+        "charts/peek_share": shares["peek"],
+        "charts/train_count_acc_last_frame": float(last_frame["count_acc"].mean()),
+        "charts/train_exists_acc_last_frame": float(last_frame["exists_acc"].mean()),
+        "charts/train_exists_pairs_acc_last_frame": float(last_frame["exists_pairs_acc"].mean()),
+    }
+
+
+def _ranks_in_sync(model: SceneModel, ranks: Rank) -> bool:
+    """Whether every rank ends with the same weights (a checksum; a collective)."""
+    if ranks.world_size == 1:
+        return True
+    checksum = torch.stack([p.detach().double().sum() for p in model.parameters()]).sum().reshape(1)
+    gathered = [torch.zeros_like(checksum) for _ in range(ranks.world_size)]
+    dist.all_gather(gathered, checksum)
+    return all(torch.equal(g, gathered[0]) for g in gathered)
+
+
+def _write_summary(
+    args: Args,
+    ranks: Rank,
+    run_dir: Path,
+    envs: list[cs.BatchEnv],
+    device: torch.device,
+    timer: dict[str, float],
+    start_update: int,
+    update: int,
+    in_sync: bool,
+) -> None:
+    """train_summary.json: this session's updates, throughput and time shares."""
+    episodes = (update - start_update) * args.num_envs * ranks.world_size
+    total = timer["total"]
+    summary = {
+        "updates": update,
+        "episodes_this_session": episodes,
+        "seconds": total,
+        "episodes_per_s": episodes / total if total else 0.0,
+        "env_time_share": timer["env"] / total if total else 0.0,
+        "env_busy_share": timer["env_busy"] / total if total else 0.0,
+        "peek_share": timer["peek"] / total if total else 0.0,
+        "env_groups": len(envs),
+        "view_cache_hit_share": view_cache_hit_share(envs),
+        "world_size": ranks.world_size,
+        "ranks_in_sync": in_sync,
+        "device": str(device),
+    }
+    (run_dir / "train_summary.json").write_text(json.dumps(summary, indent=2))
 
 
 def main(argv: list[str] | None = None) -> None:
