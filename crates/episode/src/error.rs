@@ -1,40 +1,14 @@
 //! The error type of the episode crate: one enum whose variants name the offending input.
 //!
 //! Every fallible public function in `circumspect-episode` returns [`EpisodeError`]. Each
-//! variant carries enough to find the bad value without a debugger (matrix, row and column
-//! of a bad cost; env and step of a bad loss). The enum is deliberately not
-//! `#[non_exhaustive]`, so the Python bindings can map it with one exhaustive `match`;
-//! adding a variant is a visible change there, which is the point.
+//! variant carries enough to find the bad value without a debugger (env and step of a bad
+//! loss; the wrapped assignment errors name the matrix, row and column of a bad cost). The
+//! enum is deliberately not `#[non_exhaustive]`, so the Python bindings can map it with one
+//! exhaustive `match`; adding a variant is a visible change there, which is the point.
 
 /// Everything that can go wrong in assignment, reward bookkeeping, scoring and episodes.
 #[derive(Debug, thiserror::Error)]
 pub enum EpisodeError {
-    /// A cost matrix holds NaN, or the infinity that is not the forbidding one
-    /// (−inf when minimising, +inf when maximising).
-    #[error(
-        "cost matrix {matrix}: entry (row {row}, col {col}) is {value}; costs must be finite, \
-         or +inf (forbidden) when minimising / -inf (forbidden) when maximising"
-    )]
-    InvalidCost {
-        /// Index of the matrix in its batch (0 for a single matrix).
-        matrix: usize,
-        /// Row of the bad entry, in the caller's orientation.
-        row: usize,
-        /// Column of the bad entry, in the caller's orientation.
-        col: usize,
-        /// The bad value, widened to f64.
-        value: f64,
-    },
-
-    /// No assignment of `min(rows, cols)` pairs avoids every forbidden (infinite) entry.
-    #[error(
-        "cost matrix {matrix} is infeasible: every complete assignment uses a forbidden entry"
-    )]
-    Infeasible {
-        /// Index of the matrix in its batch (0 for a single matrix).
-        matrix: usize,
-    },
-
     /// An input buffer or list does not have the length its stated shape implies.
     #[error("{what}: expected {expected}, got {got}")]
     Shape {
@@ -97,6 +71,10 @@ pub enum EpisodeError {
     /// Rendering failed.
     #[error(transparent)]
     Render(#[from] circumspect_render::RenderError),
+
+    /// An assignment failed: a bad cost, no feasible assignment, or a misshapen cost matrix.
+    #[error(transparent)]
+    Assignment(#[from] circumspect_assignment::AssignmentError),
 
     /// A dataset file is missing, truncated, foreign or malformed, or cannot be written.
     #[error("dataset file {}: {reason}", path.display())]

@@ -4,16 +4,17 @@
 //! stored frames), moving each env's camera along the rig and producing the labels of the
 //! seven question streams as padded arrays. Beside it sit the pieces of bookkeeping the
 //! learner needs and that must be fast and exact: a SciPy-compatible
-//! `linear_sum_assignment`, rewards and Monte-Carlo returns, and the success rate. It does
-//! not learn, hold models, or compute losses: δ comes in from the learner.
+//! `linear_sum_assignment` (re-exported from `circumspect-assignment`), rewards and
+//! Monte-Carlo returns, and the success rate. It does not learn, hold models, or compute
+//! losses: δ comes in from the learner.
 
-pub use assignment::{
-    linear_sum_assignment, linear_sum_assignment_batch, linear_sum_assignment_batch_with,
-    linear_sum_assignment_with, Assignment, BatchAssignment, CostScalar, LsapSolver, Objective,
-    Parallelism,
-};
 pub use batch_env::{
     BatchEnv, EnvConfig, Move, Split, StepOutput, TEST_FIRST_INDEX, VAL_FIRST_INDEX,
+};
+pub use circumspect_assignment::{
+    linear_sum_assignment, linear_sum_assignment_batch, linear_sum_assignment_batch_with,
+    linear_sum_assignment_with, Assignment, AssignmentError, AssignmentSolver, BatchAssignment,
+    CostScalar, Objective, Parallelism,
 };
 pub use dataset::{DatasetReader, DatasetSource};
 pub use error::EpisodeError;
@@ -27,7 +28,6 @@ pub use success::{
 };
 pub use view_cache::{ViewCacheStats, DEFAULT_VIEW_CACHE};
 
-mod assignment;
 mod batch_env;
 pub mod dataset;
 mod error;

@@ -13,8 +13,8 @@
 //! Class and distance are deliberately not mixed into the matching cost: matching is by
 //! position only, then the class decides correctness.
 
-use crate::assignment::{LsapSolver, Objective};
 use crate::EpisodeError;
+use crate::{AssignmentSolver, Objective};
 
 /// The paper's position tolerance τ for a correct match, in metres.
 pub const DEFAULT_TOLERANCE_M: f32 = 0.1;
@@ -159,7 +159,7 @@ fn check_tolerance(tolerance_m: f32) -> Result<(), EpisodeError> {
 /// Reusable buffers for scoring many envs.
 #[derive(Default)]
 struct Matcher {
-    solver: LsapSolver,
+    solver: AssignmentSolver,
     distances_m: Vec<f64>,
     pair_rows: Vec<usize>,
     pair_cols: Vec<usize>,

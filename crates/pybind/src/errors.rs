@@ -3,7 +3,7 @@
 //! The classes live in `circumspect/errors.py` (so that they can also subclass `ValueError`,
 //! `OSError` or `RuntimeError`); this module looks them up once and raises them.
 
-use circumspect_episode::EpisodeError;
+use circumspect_episode::{AssignmentError, EpisodeError};
 use circumspect_render::RenderError;
 use circumspect_scene::SceneError;
 use pyo3::prelude::*;
@@ -95,17 +95,23 @@ fn render_kind(e: &RenderError) -> Kind {
     }
 }
 
+fn assignment_kind(e: &AssignmentError) -> Kind {
+    match e {
+        AssignmentError::InvalidCost { .. } | AssignmentError::Shape { .. } => Kind::Input,
+        AssignmentError::Infeasible { .. } => Kind::Infeasible,
+    }
+}
+
 fn episode_kind(e: &EpisodeError) -> Kind {
     match e {
-        EpisodeError::InvalidCost { .. }
-        | EpisodeError::Shape { .. }
+        EpisodeError::Shape { .. }
         | EpisodeError::InvalidArgument { .. }
         | EpisodeError::NonFinite { .. } => Kind::Input,
-        EpisodeError::Infeasible { .. } => Kind::Infeasible,
         EpisodeError::InvalidAction { .. } => Kind::Action,
         EpisodeError::EpisodeOver { .. } | EpisodeError::NotReset => Kind::EpisodeState,
         EpisodeError::Scene(inner) => scene_kind(inner),
         EpisodeError::Render(inner) => render_kind(inner),
+        EpisodeError::Assignment(inner) => assignment_kind(inner),
         EpisodeError::Dataset { .. } | EpisodeError::DatasetMismatch { .. } => Kind::Dataset,
     }
 }
@@ -128,6 +134,12 @@ impl<T> IntoPyErr<T> for Result<T, SceneError> {
 impl<T> IntoPyErr<T> for Result<T, RenderError> {
     fn py(self) -> PyResult<T> {
         self.map_err(|e| error(render_kind(&e), e.to_string()))
+    }
+}
+
+impl<T> IntoPyErr<T> for Result<T, AssignmentError> {
+    fn py(self) -> PyResult<T> {
+        self.map_err(|e| error(assignment_kind(&e), e.to_string()))
     }
 }
 

@@ -1,8 +1,8 @@
-"""SciPy reference for `benches/assignment.rs`: a Python loop of
+"""SciPy reference for `crates/assignment/benches/assignment.rs`: a Python loop of
 `scipy.optimize.linear_sum_assignment(m)` over the bench's own matrices (4,096 f32 n×n,
 uniform in [0, 1), the same SplitMix64 stream and seeds), best of 15 batches.
 
-`python benches/assignment_scipy.py` (with SciPy and NumPy installed, e.g. `.venv`).
+`python crates/assignment/benches/assignment_scipy.py` (with SciPy and NumPy installed, e.g. `.venv`).
 """
 
 from __future__ import annotations

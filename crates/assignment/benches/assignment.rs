@@ -7,7 +7,7 @@
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-use circumspect_episode::{
+use circumspect_assignment::{
     linear_sum_assignment_batch, linear_sum_assignment_batch_with, Objective, Parallelism,
 };
 use criterion::{BenchmarkId, Criterion, Throughput};

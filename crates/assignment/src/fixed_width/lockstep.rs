@@ -1,4 +1,4 @@
-//! The fixed-width solver, written once over the vector backend [`Simd`]: Crouse's
+//! The fixed-width solver's core, written once over the vector backend [`Simd`]: Crouse's
 //! shortest augmenting paths (as the general solver) on stack arrays of `N` lanes, `R`
 //! vectors of `S::WIDTH`, for working matrices up to `N` columns.
 //!
@@ -22,9 +22,9 @@
 // Inlined into the backends' `#[target_feature]` entry points, to be compiled for them.
 #![allow(clippy::inline_always)]
 
-use super::super::sealed::Costs;
 use super::simd::Simd;
 use super::{Batch, CostScalar, Objective, MAX_WIDTH};
+use crate::sealed::Costs;
 
 /// Marks an unmatched row or column.
 const FREE: usize = usize::MAX;

@@ -33,7 +33,7 @@ use std::arch::x86_64::{
     _mm_maskload_ps, _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
 };
 
-use super::fixed::{solve_fixed, take_next, Lane};
+use super::lockstep::{solve_fixed, take_next, Lane};
 use super::{Batch, CostScalar, MAX_WIDTH};
 
 /// The vector operations the solver is written in, for one instruction set. A value is

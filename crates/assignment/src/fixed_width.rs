@@ -1,8 +1,9 @@
-//! Vectorised solver for small assignment problems (at most [`MAX_WIDTH`] columns after
-//! transposition): the sizes the enumerate stream and the success rate produce.
+//! The fixed-width solver: a vectorised solver for small assignment problems (at most
+//! [`MAX_WIDTH`] columns after transposition), the sizes the enumerate stream and the
+//! success rate produce.
 //!
 //! It runs the general solver's shortest-augmenting-path method on fixed-width stack
-//! arrays (`fixed`), written once over a small vector trait (`simd::Simd`: load, add, min,
+//! arrays (`lockstep`), written once over a small vector trait (`simd::Simd`: load, add, min,
 //! compare, blend, horizontal minimum) with two x86-64 backends picked at runtime
 //! ([`Backend::detect`]): AVX-512F, eight f64 lanes with mask registers (working widths
 //! 8, 16, 24, 32), else AVX2, four f64 lanes (widths 4, 8, 12, 16, 24, 32). Both compute
@@ -19,7 +20,7 @@
 use super::{CostScalar, Objective};
 
 #[cfg(target_arch = "x86_64")]
-mod fixed;
+mod lockstep;
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)] // intrinsics behind runtime detection; reason in the module doc
 mod simd;
