@@ -17,6 +17,7 @@ mod args;
 mod arrays;
 mod dataset;
 mod errors;
+mod fork_safe;
 mod json;
 mod load_order;
 mod math;

@@ -16,6 +16,8 @@ use crate::errors::{error, IntoPyErr, Kind};
 use crate::py_render::{backend_of, frames_dict};
 use crate::py_scene::{PyScene, PySceneConfig};
 
+use crate::fork_safe::ForkSafe;
+
 type DynEnv = BatchEnv<Box<dyn FrameSource>>;
 
 /// `num_envs` active-vision episodes stepped together.
@@ -37,7 +39,7 @@ type DynEnv = BatchEnv<Box<dyn FrameSource>>;
 /// Each call renders all envs' views in one batch and releases the GIL meanwhile.
 #[pyclass(name = "BatchEnv", module = "circumspect._core", frozen)]
 pub struct PyBatchEnv {
-    inner: Mutex<DynEnv>,
+    inner: Mutex<ForkSafe<DynEnv>>,
     config: circumspect_scene::SceneConfig,
     env_config: EnvConfig,
     source_info: String,
@@ -235,7 +237,7 @@ impl PyBatchEnv {
         let source_info = frame_source.describe();
         let env = BatchEnv::new(config.clone(), env_config.clone(), frame_source).py()?;
         Ok(Self {
-            inner: Mutex::new(env),
+            inner: Mutex::new(ForkSafe::new(env)),
             config,
             env_config,
             source_info,

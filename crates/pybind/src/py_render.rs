@@ -4,6 +4,8 @@ use std::str::FromStr;
 use std::sync::Mutex;
 
 use circumspect_render::{Backend, Frames, RenderRequest, Renderer};
+
+use crate::fork_safe::ForkSafe;
 use circumspect_scene::{CameraRig, Mat4};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -36,7 +38,7 @@ pub fn frames_dict(py: Python<'_>, frames: Frames) -> PyResult<Bound<'_, PyDict>
 /// what to install.
 #[pyclass(name = "Renderer", module = "circumspect._core", frozen)]
 pub struct PyRenderer {
-    inner: Mutex<Renderer>,
+    inner: Mutex<ForkSafe<Renderer>>,
     info: serde_json::Value,
 }
 
@@ -50,7 +52,7 @@ impl PyRenderer {
         let info = serde_json::to_value(renderer.adapter_info())
             .map_err(|e| error(Kind::Render, e.to_string()))?;
         Ok(Self {
-            inner: Mutex::new(renderer),
+            inner: Mutex::new(ForkSafe::new(renderer)),
             info,
         })
     }
