@@ -131,17 +131,11 @@ def sha256(path: Path) -> str:
 MAX_ATTEMPTS = 6
 
 
-def snapshot(src: Path, dst: Path) -> None:
-    """Copy directory `src` to `dst` (replacing it); an absent `src` is recorded as absent."""
+def copy_dir(src: Path, dst: Path) -> None:
+    """Make `dst` a copy of directory `src` (replacing it); an absent `src` leaves `dst` absent."""
     shutil.rmtree(dst, ignore_errors=True)
     if src.exists():
         shutil.copytree(src, dst)
-
-
-def restore(saved: Path, dst: Path) -> None:
-    shutil.rmtree(dst, ignore_errors=True)
-    if saved.exists():
-        shutil.copytree(saved, dst)
 
 
 def kill_must_land(attempt: Any, state: Path, saved: Path, what: str, logfile: Path) -> tuple[bool, int, float, int]:
@@ -151,7 +145,7 @@ def kill_must_land(attempt: Any, state: Path, saved: Path, what: str, logfile: P
     state directory is put back as it was before the trial, and the trial is rerun with its
     delay window halved, up to MAX_ATTEMPTS times. Returns (killed, rc, delay, attempts).
     """
-    snapshot(state, saved)
+    copy_dir(state, saved)
     for n in range(MAX_ATTEMPTS):
         killed, rc, delay = attempt(0.5**n)
         if killed:
@@ -159,7 +153,7 @@ def kill_must_land(attempt: Any, state: Path, saved: Path, what: str, logfile: P
         if rc != 0:
             raise Failure(f"{what}: the run exited {rc} on its own (log: {logfile})")
         log(f"{what}: the run ended before its kill at {delay:.2f}s; rerunning the trial with a shorter delay")
-        restore(saved, state)
+        copy_dir(saved, state)
     raise Failure(f"{what}: no kill landed in {MAX_ATTEMPTS} attempts (the run is too short to kill)")
 
 
