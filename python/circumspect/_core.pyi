@@ -125,6 +125,7 @@ class Renderer:
         scene: Scene,
         views: Sequence[int] | None = None,
         poses: npt.ArrayLike | None = None,
+        depth_noise: bool = False,
     ) -> dict[str, npt.NDArray[Any]]: ...
 
 @final

@@ -189,6 +189,27 @@ def test_live_generation_equals_the_dump(dumped: Path) -> None:
             assert value.numpy().tobytes() == frame_b[name].numpy().tobytes(), (key(frame_a), name)
 
 
+def test_live_generation_equals_a_dump_with_depth_noise(tmp_path: Path) -> None:
+    # The sensor noise too: live frames carry the same noisy depth as the dump's.
+    need(BINARY.exists(), f"{BINARY} not built (make builds it)")
+    out = tmp_path / "noisy"
+    args = [str(BINARY), "dump", *FLAGS, "--depth-noise", "on", "--scenes", "3", "--out", str(out)]
+    result = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    config = cs.SceneConfig(setup="occluder", n_views=VIEWS, resolution=32, depth_noise=True)
+    live, stored = loaded(SceneViews("live", config=config, seed=SEED, count=3)), loaded(SceneViews(out))
+    exact = loaded(SceneViews("live", config=CONFIG, seed=SEED, count=3))
+    assert keys(live) == keys(stored) == keys(exact)
+    for noisy, dumped_frame, clean in zip(live, stored, exact, strict=True):
+        assert noisy["depth"].numpy().tobytes() == dumped_frame["depth"].numpy().tobytes(), key(noisy)
+        assert noisy["rgb"].numpy().tobytes() == clean["rgb"].numpy().tobytes()
+    assert any(not torch.equal(n["depth"], c["depth"]) for n, c in zip(live, exact, strict=True))
+    # The noise is seeded per rig view: a free pose has none, and is refused rather than left exact.
+    scene = cs.generate_scene(config, seed=SEED, index=0)
+    with pytest.raises(cs.InvalidInputError, match="depth_noise=True` needs `views`"):
+        cs.Renderer().render(scene, poses=np.eye(4, dtype=np.float32), depth_noise=True)
+
+
 def test_the_sharding_rule_is_the_documented_one() -> None:
     # Rank r of 3 takes positions r, r + 3, ...; worker w of 2 every other scene of that from w.
     ranks = [SceneViews("live", config=CONFIG, first=20, count=10, rank=r, world_size=3) for r in range(3)]

@@ -6,7 +6,8 @@ use std::sync::Mutex;
 use circumspect_render::{Backend, Frames, RenderRequest, Renderer};
 
 use crate::fork_safe::ForkSafe;
-use circumspect_scene::{CameraRig, Mat4};
+use circumspect_episode::add_depth_noise;
+use circumspect_scene::{CameraRig, Mat4, Scene};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -67,17 +68,28 @@ impl PyRenderer {
     /// `poses` (`[N, 4, 4]` world_from_camera, OpenCV camera frame), all in one
     /// submission. Returns `{"rgb": uint8 [N,H,W,3], "depth": float32 [N,H,W] metres
     /// (camera z, 0 = no hit), "mask": uint8 [N,H,W] (0 sky, id+1 objects, 254 occluder,
-    /// 255 ground)}`; the arrays are handed over without copies. The depth is exact: the
-    /// config's `depth_noise` is the sensor that `BatchEnv` and `dump` add. Releases the GIL.
-    #[pyo3(signature = (scene, views = None, poses = None))]
+    /// 255 ground)}`; the arrays are handed over without copies. The depth is exact unless
+    /// `depth_noise=True`, which adds the config's `depth_noise` sensor exactly as
+    /// `BatchEnv` and `dump` do (seeded per scene and rig view, so only with `views`).
+    /// Releases the GIL.
+    #[pyo3(signature = (scene, views = None, poses = None, depth_noise = false))]
     fn render<'py>(
         &self,
         py: Python<'py>,
         scene: &PyScene,
         views: Option<Vec<i64>>,
         poses: Option<&Bound<'py, PyAny>>,
+        depth_noise: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let rig = CameraRig::from_config(&scene.config);
+        let noisy = depth_noise && rig.depth_noise.is_some();
+        if noisy && poses.is_some() {
+            return Err(error(
+                Kind::Input,
+                "`depth_noise=True` needs `views`: the sensor noise is seeded per rig view, and a free pose has none",
+            ));
+        }
+        let mut view_indices: Vec<usize> = Vec::new();
         let world_from_camera: Vec<Mat4> = match (views, poses) {
             (Some(_), Some(_)) => {
                 return Err(error(
@@ -111,8 +123,11 @@ impl PyRenderer {
                     .map(|&v| {
                         usize::try_from(v)
                             .ok()
-                            .and_then(|v| rig.views.get(v))
-                            .map(|p| p.world_from_camera)
+                            .and_then(|v| rig.views.get(v).map(|p| (v, p)))
+                            .map(|(v, p)| {
+                                view_indices.push(v);
+                                p.world_from_camera
+                            })
                             .ok_or_else(|| {
                                 error(
                                     Kind::Input,
@@ -139,7 +154,7 @@ impl PyRenderer {
                 world_from_camera: m,
             })
             .collect();
-        let frames = py
+        let mut frames = py
             .detach(|| {
                 self.inner
                     .lock()
@@ -153,6 +168,14 @@ impl PyRenderer {
                 )
             })?
             .py()?;
+        if noisy {
+            let pairs: Vec<(&Scene, usize)> = view_indices
+                .iter()
+                .map(|&v| (scene.scene.as_ref(), v))
+                .collect();
+            py.detach(|| add_depth_noise(&rig, &pairs, &mut frames))
+                .py()?;
+        }
         frames_dict(py, frames)
     }
 

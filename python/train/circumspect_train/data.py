@@ -108,7 +108,8 @@ class SceneViews(IterableDataset[Frame]):
     ``SceneViews(DIR)`` reads the dump written by ``circumspect dump`` (its config and seed;
     ``config=``/``seed=``, if given, must match them). ``SceneViews("live", config=...,
     seed=..., first=..., count=...)`` generates scene ``first + k`` of ``seed`` for ``k <
-    count`` and renders it, byte-identical to a dump of the same config and seed (a directory
+    count`` and renders it, byte-identical to a dump of the same config and seed, the
+    config's depth noise included (a directory
     named ``live`` is ``Path("live")``). In both
     modes ``first``/``count`` pick the index range (a dump defaults to every scene it holds,
     and a requested scene it lacks raises ``DatasetError``) and ``views`` the rig views of
@@ -249,7 +250,7 @@ class SceneViews(IterableDataset[Frame]):
         handle = self._open()
         if self.live:
             scene = cs.generate_scene(self.config, seed=self.seed, index=index)
-            images = handle.render(scene, views=order)
+            images = handle.render(scene, views=order, depth_noise=True)
         else:
             scene = handle.scene(index)
             images = handle.views(index, views=order)
