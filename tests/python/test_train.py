@@ -30,6 +30,7 @@ from circumspect_train.model import (  # noqa: E402
     NUM_SHAPES,
     FrameInput,
     HeadOutputs,
+    QInputs,
     Queries,
     SceneModel,
     model_config,
@@ -479,6 +480,64 @@ def test_resume_continues_the_same_run(tmp_path: Path) -> None:
     again = train(tiny_args(tmp_path, run_name="resumed", updates=1))
     assert len(list(again.glob("events.out.tfevents.*"))) == 1
     assert [json.loads(line)["update"] for line in (again / "metrics.jsonl").read_text().splitlines()] == [1]
+
+
+def test_the_q_replay_steps_the_q_head_alone_and_resumes_bit_for_bit(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    replay = {"q_replay_updates": 2, "q_replay_steps": 3, "q_replay_batch": 2, "checkpoint_every": 2}
+    straight = train(tiny_args(tmp_path, run_name="straight", updates=4, **replay))
+    train(tiny_args(tmp_path, run_name="resumed", updates=2, **replay))
+    resumed = train(tiny_args(tmp_path, run_name="resumed", updates=4, resume=True, **replay))
+    a, b = checkpoint.load(straight / "checkpoint.pt"), checkpoint.load(resumed / "checkpoint.pt")
+    for key, value in a["model"].items():
+        assert torch.equal(b["model"][key], value), key
+    # The buffer holds the last 2 updates' peeked states: 2 frames x 2 envs each.
+    kept = a["state"]["q_replay"][0]
+    assert len(kept) == 2 and [len(targets) for _, targets in kept] == [4, 4]
+    for (inputs_a, targets_a), (inputs_b, targets_b) in zip(kept, b["state"]["q_replay"][0], strict=True):
+        assert torch.equal(targets_a, targets_b)
+        assert all(torch.equal(x, y) for x, y in zip(inputs_a, inputs_b, strict=True))
+    # Only the Q head took the extra steps: 1 + 3 per update for it, 1 for the rest.
+    optimizer = a["optimizer"]
+    q_group = optimizer["param_groups"][1]  # parameter_groups: the rest, the Q head, the readout
+    steps = {i: float(state["step"]) for i, state in optimizer["state"].items()}
+    assert len(q_group["params"]) == len(list(SceneModel(checkpoint.model_config_of(a)).q_head.parameters()))
+    assert {steps[i] for i in q_group["params"]} == {16.0}
+    assert {steps[i] for i in steps if i not in q_group["params"]} == {4.0}
+    # Without the replay the same run is a different one.
+    plain = checkpoint.load(
+        train(tiny_args(tmp_path, run_name="plain", updates=4, checkpoint_every=2)) / "checkpoint.pt"
+    )
+    assert not torch.equal(plain["model"]["q_head.value.0.weight"], a["model"]["q_head.value.0.weight"])
+
+
+def test_the_q_replay_keeps_the_last_updates_and_samples_their_rows() -> None:
+    config = model_config("small", embedding=4, head_hidden=4)
+    head = SceneModel(config).q_head
+    n_actions, views = config.n_actions, config.n_views * max(1, config.n_rings)
+
+    def states(rows: int, first: float) -> tuple[QInputs, torch.Tensor]:
+        s = torch.arange(first, first + rows)[:, None].repeat(1, 4)
+        inputs = QInputs(
+            s, torch.zeros(rows, NUM_PAIRS, 6), torch.zeros(rows, NUM_PAIRS, 3), torch.zeros(rows, views),
+            torch.zeros(rows, n_actions, views), torch.eye(3).repeat(rows, n_actions, 1, 1),
+            torch.zeros(rows, n_actions, 3),
+        )  # fmt: skip
+        return inputs, s[:, :1].repeat(1, n_actions)
+
+    replay = rl.QReplay(2)
+    for first in (0.0, 10.0, 20.0):
+        replay.add(*states(3, first))
+    assert len(replay) == 6  # the update of rows 0..2 is gone
+    inputs, targets = replay.sample(4, torch.Generator().manual_seed(0), torch.device("cpu"))
+    rows = inputs.s[:, 0]
+    assert len(set(rows.tolist())) == 4 and set(rows.tolist()) <= {10.0, 11.0, 12.0, 20.0, 21.0, 22.0}
+    assert torch.equal(targets[:, 0], rows)  # each state keeps its own targets
+    assert head.score(inputs).shape == (4, n_actions)
+    everything, _ = replay.sample(100, torch.Generator().manual_seed(0), torch.device("cpu"))
+    assert sorted(everything.s[:, 0].tolist()) == [10.0, 11.0, 12.0, 20.0, 21.0, 22.0]
+    with pytest.raises(ValueError, match="2 states but 3 target rows"):
+        replay.add(states(2, 0.0)[0], torch.zeros(3, n_actions))
 
 
 def test_env_groups_overlap_gives_the_same_run_every_time(tmp_path: Path) -> None:

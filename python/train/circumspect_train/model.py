@@ -402,6 +402,31 @@ class FrameEncoder(nn.Module):
         return torch.cat([x.flatten(1), *pooled], dim=1), stride4, normalised
 
 
+class QInputs(NamedTuple):
+    """What the action-conditioned Q head reads for B states (:meth:`QHead.inputs`); kept,
+    detached, by the Q replay (``rl.QReplay``)."""
+
+    s: torch.Tensor
+    """[B, E] scene embedding."""
+    features: torch.Tensor
+    """[B, P, MEMORY_FEATURES] the pair memory's features."""
+    position: torch.Tensor
+    """[B, P, 3] the pair memory's positions, camera-base frame."""
+    visits: torch.Tensor
+    """[B, V] view visits relative to the current view."""
+    next_visits: torch.Tensor
+    """[B, A, V] view visits relative to each action's view."""
+    rotation: torch.Tensor
+    """[B, A, 3, 3] each action's camera-base rotation."""
+    translation: torch.Tensor
+    """[B, A, 3] each action's camera-base translation."""
+
+
+def cat_q_inputs(parts: list[QInputs]) -> QInputs:
+    """Several batches of Q inputs as one (rows of ``parts[0]`` first)."""
+    return QInputs(*(torch.cat([p[k] for p in parts]) for k in range(len(QInputs._fields))))
+
+
 class QHead(nn.Module):
     """The Q values of the actions.
 
@@ -443,21 +468,29 @@ class QHead(nn.Module):
                 return self.q(x)
             advantage = self.advantage(x)
             return self.value(x) + advantage - advantage.mean(dim=1, keepdim=True)
+        return self.score(self.inputs(s, pairs, lookahead))
+
+    def inputs(self, s: torch.Tensor, pairs: PairState | None, lookahead: Lookahead | None) -> QInputs:
+        """What the action-conditioned head reads (``q_memory``), detached with ``q_detach``."""
         if pairs is None or lookahead is None:
             raise ValueError("this Q head reads the pair memory and the lookahead (q_memory): build frames with them")
         features = pairs.features()
         position = pairs.position
         if self.detach:
             s, features, position = s.detach(), features.detach(), position.detach()
-        now = self.pair_encoder(torch.cat([features, position], dim=2)).sum(dim=1)  # [B, W]
-        value = self.value(torch.cat([s, now, torch.log1p(lookahead.visits)], dim=1))  # [B, 1]
         rotation, translation = lookahead.motion
-        moved = torch.einsum("baij,bpj->bapi", rotation, position) + translation[:, :, None, :]  # [B, A, P, 3]
+        return QInputs(s, features, position, lookahead.visits, lookahead.next_visits, rotation, translation)
+
+    def score(self, x: QInputs) -> torch.Tensor:
+        """The action-conditioned head's Q [B, A] from its :meth:`inputs`."""
+        now = self.pair_encoder(torch.cat([x.features, x.position], dim=2)).sum(dim=1)  # [B, W]
+        value = self.value(torch.cat([x.s, now, torch.log1p(x.visits)], dim=1))  # [B, 1]
+        moved = torch.einsum("baij,bpj->bapi", x.rotation, x.position) + x.translation[:, :, None, :]  # [B, A, P, 3]
         n_actions = moved.shape[1]
-        per_pair = torch.cat([features[:, None].expand(-1, n_actions, -1, -1), moved], dim=3)
+        per_pair = torch.cat([x.features[:, None].expand(-1, n_actions, -1, -1), moved], dim=3)
         after = self.pair_encoder(per_pair).sum(dim=2)  # [B, A, W]
-        context = s[:, None].expand(-1, n_actions, -1)
-        advantage = self.advantage(torch.cat([context, after, torch.log1p(lookahead.next_visits)], dim=2)).squeeze(2)
+        context = x.s[:, None].expand(-1, n_actions, -1)
+        advantage = self.advantage(torch.cat([context, after, torch.log1p(x.next_visits)], dim=2)).squeeze(2)
         if self.dueling:
             advantage = advantage - advantage.mean(dim=1, keepdim=True)
         return value + advantage

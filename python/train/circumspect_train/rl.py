@@ -14,6 +14,9 @@ head is regressed with a squared error on one of three targets (:data:`Q_TARGETS
   episode: the env's ``peek`` shows what each action would see next, the model answers on
   it, and action a's target is the mean over actions of the next δ minus its own next δ
   (``train.peek_advantages``). No other env and no later frame adds noise to it.
+
+With peek targets the Q head (detached from the trunk) can also learn from the peeked states
+of recent updates: :class:`QReplay` keeps their inputs and targets for extra Q-only steps.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 import torch
 
 import circumspect as cs
+from circumspect_train.model import QInputs, cat_q_inputs
 
 
 def epsilon(episode: int, decay: float = 0.9999, start: float = 1.0, floor: float = 0.0) -> float:
@@ -60,3 +64,45 @@ def advantage_targets(returns: torch.Tensor) -> torch.Tensor:
 def q_loss(q: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     """Mean squared error between Q values and their targets (any matching shape)."""
     return ((q - targets) ** 2).mean()
+
+
+class QReplay:
+    """The peeked states of the last ``updates`` updates: the Q head's inputs (detached, on
+    the CPU) and their peek targets, for extra Q-only steps (``train.Args.q_replay_updates``).
+    Sampling is seeded by the caller, and :meth:`state` / :meth:`load` carry the buffer
+    through a checkpoint, so a resumed run replays what an unbroken one would."""
+
+    def __init__(self, updates: int) -> None:
+        if updates < 1:
+            raise ValueError(f"a Q replay keeps at least 1 update, got {updates}")
+        self.updates = updates
+        self.parts: list[tuple[QInputs, torch.Tensor]] = []
+
+    def __len__(self) -> int:
+        return sum(len(targets) for _, targets in self.parts)
+
+    def add(self, inputs: QInputs, targets: torch.Tensor) -> None:
+        """Keep one update's peeked states (dropping the oldest update beyond ``updates``)."""
+        if inputs.s.shape[0] != targets.shape[0]:
+            raise ValueError(f"{inputs.s.shape[0]} states but {targets.shape[0]} target rows")
+        cpu = QInputs(*(x.detach().cpu() for x in inputs))
+        self.parts = [*self.parts, (cpu, targets.detach().cpu())][-self.updates :]
+
+    def sample(self, size: int, generator: torch.Generator, device: torch.device) -> tuple[QInputs, torch.Tensor]:
+        """``size`` states drawn without replacement (all of them when fewer are kept)."""
+        if not self.parts:
+            raise ValueError("the Q replay is empty")
+        inputs = cat_q_inputs([p[0] for p in self.parts])
+        targets = torch.cat([p[1] for p in self.parts])
+        rows = torch.randperm(len(targets), generator=generator)[:size]
+        return QInputs(*(x[rows].to(device) for x in inputs)), targets[rows].to(device)
+
+    def state(self) -> list[tuple[tuple[torch.Tensor, ...], torch.Tensor]]:
+        """The kept states, for a checkpoint."""
+        return [(tuple(inputs), targets) for inputs, targets in self.parts]
+
+    def load(self, state: list[tuple[tuple[torch.Tensor, ...], torch.Tensor]]) -> None:
+        """Restore what :meth:`state` returned."""
+        self.parts = [(QInputs(*(x.cpu() for x in inputs)), targets.cpu()) for inputs, targets in state][
+            -self.updates :
+        ]

@@ -36,7 +36,7 @@ from circumspect_train import checkpoint, output_lock, rl, streams
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import frame_input, make_env, peek_next_delta, pick_device, rig_for, scene_seed, visit
 from circumspect_train.geometry import Rig
-from circumspect_train.model import ModelConfig, ModelState, SceneModel, model_config
+from circumspect_train.model import ModelConfig, ModelState, QInputs, SceneModel, cat_q_inputs, model_config
 from circumspect_train.perception import DenseOutput, PairState, cat_states
 
 # Logged metrics that measure time, not learning: they differ between any two runs, so
@@ -133,6 +133,17 @@ class Args:
     its next δ is (the env's ``peek``, counterfactual and one-step)."""
     peek_frames: int = 2
     """With ``q_target=peek``: frames per episode (drawn at random) whose every action is peeked."""
+    peek_window: int = 0
+    """With ``q_target=peek``: draw the peeked frames from the first ``peek_window`` decisions
+    of an episode only (0: from all of them)."""
+    q_replay_updates: int = 0
+    """With ``q_target=peek`` and the detached action-conditioned Q head: keep the peeked states
+    of the last this many updates, and after each update take ``q_replay_steps`` more Adam
+    steps of the Q head alone on them (0: off, the Q head learns from each update's peeks once)."""
+    q_replay_steps: int = 4
+    """Q-only steps per update with ``q_replay_updates``."""
+    q_replay_batch: int = 256
+    """Peeked states per Q-only step."""
     q_coef: float = 1.0
     """Weight of the Q loss next to the supervised loss."""
     exists_weight: float | None = None
@@ -301,6 +312,8 @@ class Episode(NamedTuple):
     """Q of every action at the peeked frames [N, A] (``q_target=peek``), else None."""
     peek_targets: torch.Tensor | None
     """Their targets [N, A]: mean over actions of the next δ minus the action's next δ."""
+    peek_inputs: QInputs | None = None
+    """What the Q head read at the peeked frames (detached), with ``keep_peek_inputs``."""
 
 
 def peek_advantages(
@@ -333,6 +346,7 @@ def run_episode(
     rig: Rig | None = None,
     peek_at: frozenset[int] = frozenset(),
     screen_uv_visible_only: bool = False,
+    keep_peek_inputs: bool = False,
 ) -> Episode:
     """One ε-greedy episode of T frames over the env groups ``envs``, keeping the graph for
     backpropagation through time.
@@ -343,7 +357,8 @@ def run_episode(
     timing: every group's actions are drawn in the same order either way. ``timer["env"]``
     gains the time the model waited for envs, ``timer["env_busy"]`` the envs' own wall time.
     At the frames in ``peek_at`` every action of every env is also peeked
-    (:func:`peek_advantages`), before the action is drawn.
+    (:func:`peek_advantages`), before the action is drawn; with ``keep_peek_inputs`` the Q
+    head's inputs there are kept too (for the Q replay).
 
     Acting needs only s_i, the pair memory and Q per frame; the stream heads then run once on
     all T·B frames. Env b of group g is row g·(B / groups) + b.
@@ -362,6 +377,7 @@ def run_episode(
     q_taken: list[torch.Tensor] = []
     peek_q: list[torch.Tensor] = []
     peek_targets: list[torch.Tensor] = []
+    peek_inputs: list[QInputs] = []
     for i in range(steps):
         group_s, group_labels, group_q, group_pairs, group_dense = [], [], [], [], []
         for g, env in enumerate(envs):
@@ -396,6 +412,8 @@ def run_episode(
                     )
                 )
                 peek_q.append(out.q)
+                if keep_peek_inputs:
+                    peek_inputs.append(model.q_head.inputs(out.embedding, out.pairs, frame.lookahead))
                 timer["peek"] += time.perf_counter() - t0
             actions = rl.epsilon_greedy(out.q, eps, action_rng)
             group_q.append(out.q.gather(1, actions.to(device)[:, None]).squeeze(1))
@@ -433,6 +451,7 @@ def run_episode(
         metrics,
         torch.cat(peek_q) if peek_q else None,
         torch.cat(peek_targets) if peek_targets else None,
+        cat_q_inputs(peek_inputs) if peek_inputs else None,
     )
 
 
@@ -469,6 +488,15 @@ def _check_args(args: Args) -> None:
         raise ValueError(f"unknown q_target {args.q_target!r}; choose one of {rl.Q_TARGETS}")
     if args.peek_frames < 0:
         raise ValueError(f"peek_frames must be >= 0, got {args.peek_frames}")
+    if args.peek_window < 0:
+        raise ValueError(f"peek_window must be >= 0 (0: every decision), got {args.peek_window}")
+    if args.q_replay_updates < 0 or args.q_replay_steps < 1 or args.q_replay_batch < 1:
+        raise ValueError(
+            f"q_replay_updates must be >= 0 and q_replay_steps, q_replay_batch >= 1, got "
+            f"{args.q_replay_updates}, {args.q_replay_steps}, {args.q_replay_batch}"
+        )
+    if args.q_replay_updates and (args.q_target != "peek" or not args.peek_frames):
+        raise ValueError("q_replay_updates replays peeked states: it needs q_target=peek and peek_frames >= 1")
 
 
 def env_groups(args: Args) -> int:
@@ -485,7 +513,8 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     rig = rig_for(model.config, envs[0], device)
     w_exists = exists_weight(args, model.config)
     optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr)
-    start_update = _resume(args, ranks, run_dir, device, model, optimizer, action_rng) if args.resume else 0
+    replay = _q_replay(args, model)
+    start_update = _resume(args, ranks, run_dir, device, model, optimizer, action_rng, replay) if args.resume else 0
     if args.source != "live":
         for _ in range(start_update):  # a resumed run continues after the scenes it has seen
             envs[0].reset()
@@ -495,7 +524,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     run_log = _open_run_dir(args, run_dir, start_update) if ranks.is_main else None
 
     def save(update: int) -> None:
-        _save_checkpoint(args, ranks, run_dir, model, optimizer, action_rng, update)
+        _save_checkpoint(args, ranks, run_dir, model, optimizer, action_rng, update, replay)
 
     timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0, "total": 0.0}
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="env") if len(envs) > 1 else None
@@ -520,7 +549,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         peek_at = _peek_frames(args, action_rng)
         episode = run_episode(
             net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
-            args.screen_uv_visible_only,
+            args.screen_uv_visible_only, replay is not None,
         )  # fmt: skip
         losses = _losses(args, episode, w_exists, device)
         loss = losses.supervised + args.q_coef * losses.q
@@ -528,6 +557,8 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
         optimizer.step()
+        if replay is not None:
+            _replay_q(args, ranks, model, optimizer, replay, episode, update, device)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         dt = time.perf_counter() - t_update
@@ -603,15 +634,20 @@ def _resume(
     model: SceneModel,
     optimizer: torch.optim.Optimizer,
     action_rng: torch.Generator,
+    replay: rl.QReplay | None = None,
 ) -> int:
-    """Load the run's checkpoint into the model, the optimizer and every RNG (this rank's
-    states; the last saved rank's where the checkpoint has fewer); returns its update."""
+    """Load the run's checkpoint into the model, the optimizer, every RNG and the Q replay
+    (this rank's states; the last saved rank's where the checkpoint has fewer); returns its
+    update."""
     ckpt_path = run_dir / "checkpoint.pt"
     payload = checkpoint.load(ckpt_path, map_location=device)
     checkpoint.load_model_state(model, payload, ckpt_path)
     checkpoint.load_optimizer_state(optimizer, payload, ckpt_path)
     start_update = int(payload["state"]["update"])
     set_rng_states(payload["state"]["rng"][min(ranks.rank, len(payload["state"]["rng"]) - 1)], action_rng)
+    if replay is not None:
+        kept = payload["state"].get("q_replay") or [[]]
+        replay.load(kept[min(ranks.rank, len(kept) - 1)])
     if ranks.is_main:
         print(f"resuming {run_dir} at update {start_update} of {args.updates}", file=sys.stderr, flush=True)
     return start_update
@@ -664,20 +700,24 @@ def _save_checkpoint(
     optimizer: torch.optim.Optimizer,
     action_rng: torch.Generator,
     update: int,
+    replay: rl.QReplay | None = None,
 ) -> None:
-    """Write the checkpoint after ``update`` updates, with every rank's RNG states (a
-    collective: every rank calls it; the main rank writes)."""
-    states = [rng_states(action_rng)]
+    """Write the checkpoint after ``update`` updates, with every rank's RNG states and Q
+    replay (a collective: every rank calls it; the main rank writes)."""
+    states: list[Any] = [(rng_states(action_rng), None if replay is None else replay.state())]
     if ranks.world_size > 1:
         gathered: list[Any] = [None] * ranks.world_size
         dist.all_gather_object(gathered, states[0])
         states = gathered
+    replays = [kept for _, kept in states]
+    states = [rng for rng, _ in states]
     if ranks.is_main:
         state = {
             "update": update,
             "episodes": update * args.num_envs * ranks.world_size,
             "epsilon": rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor),
             "rng": states,
+            "q_replay": replays if replay is not None else None,
             "args": asdict(args),
             "world_size": ranks.world_size,
         }
@@ -707,10 +747,53 @@ def _reset_envs(
     return obs_labels
 
 
+def _q_replay(args: Args, model: SceneModel) -> rl.QReplay | None:
+    """The run's Q replay (``q_replay_updates``), None without one."""
+    if not args.q_replay_updates:
+        return None
+    if not (model.q_head.memory and model.q_head.detach):
+        raise ValueError("q_replay_updates needs the detached action-conditioned Q head (q_memory and q_detach)")
+    return rl.QReplay(args.q_replay_updates)
+
+
+def _replay_q(
+    args: Args,
+    ranks: Rank,
+    model: SceneModel,
+    optimizer: torch.optim.Optimizer,
+    replay: rl.QReplay,
+    episode: Episode,
+    update: int,
+    device: torch.device,
+) -> None:
+    """Keep this update's peeked states and take ``q_replay_steps`` Q-only steps on the
+    replay (only the Q head has gradients, so Adam moves nothing else). The draws are seeded
+    by (seed, rank, update), so a resumed run draws what an unbroken one would; under DDP
+    the ranks average their Q head gradients."""
+    if episode.peek_inputs is None or episode.peek_targets is None:
+        return
+    replay.add(episode.peek_inputs, episode.peek_targets)
+    generator = torch.Generator().manual_seed(args.seed * 1_000_003 + ranks.rank * 10_007 + update)
+    params = list(model.q_head.parameters())
+    for _ in range(args.q_replay_steps):
+        inputs, targets = replay.sample(args.q_replay_batch, generator, device)
+        optimizer.zero_grad(set_to_none=True)
+        rl.q_loss(model.q_head.score(inputs), targets).backward()
+        if ranks.world_size > 1:
+            for p in params:
+                if p.grad is not None:
+                    dist.all_reduce(p.grad)
+                    p.grad /= ranks.world_size
+        torch.nn.utils.clip_grad_norm_(params, args.max_grad_norm)
+        optimizer.step()
+
+
 def _peek_frames(args: Args, action_rng: torch.Generator) -> frozenset[int]:
     """The frames of this update's episodes whose every action is peeked (``q_target=peek``)."""
     if args.q_target == "peek" and args.peek_frames:
-        order = torch.randperm(args.steps - 1, generator=action_rng)[: args.peek_frames]
+        decisions = args.steps - 1
+        window = min(args.peek_window, decisions) if args.peek_window else decisions
+        order = torch.randperm(window, generator=action_rng)[: args.peek_frames]
         return frozenset(int(i) for i in order)
     return frozenset()
 
