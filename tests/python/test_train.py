@@ -91,6 +91,33 @@ def run_module(args: list[str], timeout: float = 240) -> subprocess.CompletedPro
     return proc
 
 
+# --- the command lines -------------------------------------------------------------
+
+
+def test_every_command_takes_the_shared_env_flags_with_one_meaning() -> None:
+    from circumspect_train.benchmark import BenchArgs
+    from circumspect_train.cli import build_parser
+    from circumspect_train.demo import DemoArgs
+    from circumspect_train.envs import BatchArgs, EnvArgs
+    from circumspect_train.evaluate import EvalArgs
+    from circumspect_train.experiment import ExperimentArgs
+
+    def flags(cls: type) -> dict[str, tuple[object, str]]:
+        return {a.dest: (a.default, a.help) for a in build_parser(cls, "")._actions if a.dest != "help"}
+
+    shared, batch = flags(EnvArgs), flags(BatchArgs)
+    assert set(batch) == {"num_envs", "threads"} and set(shared) == set(batch) | {"steps", "resolution", "max_objects"}
+    for cls in (Args, BenchArgs, DemoArgs, ExperimentArgs):
+        own = flags(cls)
+        assert {k: own[k] for k in shared} == shared, cls.__name__  # same default, same help text
+    own = flags(EvalArgs)
+    assert {k: own[k] for k in batch} == batch
+    assert not {"steps", "resolution", "max_objects"} & set(own)  # evaluation reads them from the checkpoint
+    assert all(help_text for _, help_text in shared.values())  # inherited fields keep their docs
+    # A field a command declares itself keeps its own doc and default.
+    assert flags(Args)["setup"][1].startswith("Scene setup")
+
+
 # --- ε schedule and Q targets -------------------------------------------------------
 
 

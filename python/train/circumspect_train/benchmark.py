@@ -20,7 +20,7 @@ import torch
 
 from circumspect_train import checkpoint
 from circumspect_train.cli import parse
-from circumspect_train.envs import make_env
+from circumspect_train.envs import EnvArgs, make_env
 from circumspect_train.evaluate import evaluate_policy
 from circumspect_train.model import SceneModel
 from circumspect_train.streams import STREAMS
@@ -28,7 +28,7 @@ from circumspect_train.train import Args, train
 
 
 @dataclass
-class BenchArgs:
+class BenchArgs(EnvArgs):
     """Arguments of the learning benchmark."""
 
     minutes: float = 5.0
@@ -38,12 +38,6 @@ class BenchArgs:
     training whatever the machine's speed)."""
     setup: str = "plain"
     """Scene setup."""
-    num_envs: int = 16
-    """Episodes per batch."""
-    steps: int = 14
-    """Frames per episode."""
-    resolution: int = 64
-    """Square image side, pixels."""
     seed: int = 1
     """Training seed."""
     window: int = 20
@@ -52,8 +46,6 @@ class BenchArgs:
     """Held-out episodes for the accuracy check."""
     runs_dir: str = "runs"
     """Where the run goes."""
-    threads: int = 2
-    """Torch CPU threads."""
     exists_weight: float = Args.exists_weight
     """Weight of the exists stream in the supervised loss (``circumspect-train --exists-weight``)."""
     env_groups: int = Args.env_groups
@@ -64,7 +56,7 @@ def env_only_episodes_per_s(args: BenchArgs, rounds: int = 5) -> float:
     """Episodes/s of the env alone: reset plus T−1 random steps, no model."""
     env = make_env(
         setup=args.setup, num_envs=args.num_envs, steps=args.steps, resolution=args.resolution,
-        min_objects=3, max_objects=6, seed=999, split="train",
+        min_objects=3, max_objects=args.max_objects, seed=999, split="train",
     )  # fmt: skip
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()
@@ -81,7 +73,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     train_args = Args(
         exp_name="bench", runs_dir=args.runs_dir, seed=args.seed, setup=args.setup,
-        resolution=args.resolution, steps=args.steps, num_envs=args.num_envs, updates=args.updates,
+        resolution=args.resolution, steps=args.steps, num_envs=args.num_envs, max_objects=args.max_objects,
+        updates=args.updates,
         max_minutes=args.minutes,
         checkpoint_every=100_000, threads=args.threads, exists_weight=args.exists_weight,
         env_groups=args.env_groups,
@@ -103,7 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     checkpoint.load_model_state(model, payload, run_dir / "checkpoint.pt")
     env = make_env(
         setup=args.setup, num_envs=16, steps=args.steps, resolution=args.resolution, min_objects=3,
-        max_objects=6, seed=0, split="val",
+        max_objects=args.max_objects, seed=0, split="val",
     )  # fmt: skip
     rounds = -(-args.eval_episodes // 16)
     run = evaluate_policy(model, env, "static+2", rounds, 0, 0.1, torch.device("cpu"), progress=False)

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from circumspect_train.cli import parse, run_cli
+from circumspect_train.envs import EnvArgs
 from circumspect_train.evaluate import POLICIES, EvalArgs, evaluate, format_table
 from circumspect_train.train import Args, run_name, train
 
@@ -28,7 +29,7 @@ DEMO_UPDATES = 400
 
 
 @dataclass
-class DemoArgs:
+class DemoArgs(EnvArgs):
     """Arguments of the demo experiment."""
 
     out: str = "results"
@@ -43,14 +44,6 @@ class DemoArgs:
     """Model preset (``small``, ``small-paper``, ``paper``)."""
     updates: int = DEMO_UPDATES
     """Training updates per setup (a fixed amount of work, whatever the machine's speed)."""
-    num_envs: int = 16
-    """Episodes per training batch."""
-    steps: int = 14
-    """Frames per episode."""
-    resolution: int = 64
-    """Square image side, pixels."""
-    max_objects: int = 6
-    """Most objects per scene."""
     eps_end: float = 0.1
     """ε reached after ``updates`` updates: the demo's ε decay is eps_end**(1/updates)."""
     q_target: str = Args.q_target
@@ -63,8 +56,6 @@ class DemoArgs:
     """Seeds of the random policy (its results are their mean)."""
     quick: bool = False
     """Tiny run (a few updates, short episodes) to check the pipeline."""
-    threads: int = 2
-    """Torch CPU threads."""
     progress: bool = True
     """Show progress bars."""
 

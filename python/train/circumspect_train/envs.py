@@ -12,6 +12,7 @@ uses the same scene config, hence the same scene distribution. Evaluation uses t
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -35,6 +36,33 @@ import circumspect as cs
 from circumspect_train import streams
 from circumspect_train.geometry import Rig
 from circumspect_train.model import FrameInput, ModelConfig, ModelState, SceneModel, cat_frames
+
+
+@dataclass
+class BatchArgs:
+    """The arguments of every command that runs batches of episodes (training, evaluation,
+    the benchmark, the demo and the experiment): one flag each, the same name, default and
+    meaning everywhere."""
+
+    num_envs: int = 16
+    """Episodes per batch (per rank when training). At least 2: batchnorm normalises over the
+    batch, and evaluation's bootstrap resamples whole batches."""
+    threads: int = 2
+    """Torch intra-op CPU threads (per rank)."""
+
+
+@dataclass
+class EnvArgs(BatchArgs):
+    """:class:`BatchArgs` and the shape of an episode, for the commands that build their envs
+    and model from scratch (evaluation reads these from the checkpoint)."""
+
+    steps: int = 14
+    """Frames per episode (T)."""
+    resolution: int = 64
+    """Square image side in pixels."""
+    max_objects: int = 6
+    """Most objects per scene (M)."""
+
 
 DEFAULT_ACTIONS = (-5, -2, -1, 0, 1, 2, 5)
 _SEED_STRIDE = 1 << 32

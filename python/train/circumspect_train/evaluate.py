@@ -46,7 +46,7 @@ from tqdm import tqdm
 import circumspect as cs
 from circumspect_train import checkpoint, output_lock, stats, streams
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import frame_input, make_env, peek_next_delta, pick_device, rig_for, visit
+from circumspect_train.envs import BatchArgs, frame_input, make_env, peek_next_delta, pick_device, rig_for, visit
 from circumspect_train.geometry import Rig
 from circumspect_train.model import ModelState, SceneModel, StepOutput
 from circumspect_train.plots import plot_delta, plot_success, plot_trajectories
@@ -61,7 +61,7 @@ EARLY_FRAMES = (2, 6)
 
 
 @dataclass
-class EvalArgs:
+class EvalArgs(BatchArgs):
     """Arguments of an evaluation."""
 
     checkpoint: str = "runs/circumspect__plain__s1/checkpoint.pt"
@@ -72,8 +72,6 @@ class EvalArgs:
     """Policies to evaluate (any of random, static+1, static+2, static+5, static+K, greedy, oracle)."""
     episodes: int = 512
     """Episodes per policy (rounded up to whole batches)."""
-    num_envs: int = 16
-    """Episodes per batch (the bootstrap's clusters)."""
     split: str = "test"
     """Scene split: ``test`` for reported numbers, ``val`` for choosing settings and checkpoints."""
     seed: int = 0
@@ -103,8 +101,6 @@ class EvalArgs:
     and revisits are copied, not rendered again. 0 renders every frame."""
     device: str = "auto"
     """``auto`` (CUDA if available), ``cpu`` or ``cuda[:N]``."""
-    threads: int = 2
-    """Torch intra-op CPU threads."""
     title: str | None = None
     """Plot title; default names the setup."""
     progress: bool = True

@@ -30,13 +30,14 @@ import numpy as np
 
 from circumspect_train import stats
 from circumspect_train.cli import parse, run_cli
+from circumspect_train.envs import EnvArgs
 from circumspect_train.evaluate import BASELINES, POLICIES, EvalArgs, early_mean, evaluate
 from circumspect_train.plots import plot_delta, plot_success
 from circumspect_train.train import Args, run_name, train
 
 
 @dataclass
-class ExperimentArgs:
+class ExperimentArgs(EnvArgs):
     """Arguments of the longer experiment."""
 
     out: str = "results/experiment"
@@ -55,12 +56,8 @@ class ExperimentArgs:
     """ε reached after ``updates`` updates."""
     episodes: int = 2048
     """Test episodes per policy and setup, split evenly over the seeds (whole batches)."""
-    resolution: int = 64
-    """Square image side, pixels."""
     replicates: int = 2000
     """Bootstrap replicates."""
-    threads: int = 2
-    """Torch CPU threads."""
     progress: bool = True
     """Show progress bars."""
 
@@ -146,7 +143,7 @@ def format_summary(setup: str, summary: dict[str, Any]) -> str:
 def run_experiment(args: ExperimentArgs) -> dict[str, Any]:
     """Train and evaluate every seed of every setup; returns {setup: summary}."""
     out = Path(args.out)
-    num_envs = 16
+    num_envs = args.num_envs
     per_seed_episodes = num_envs * max(1, round(args.episodes / len(args.seeds) / num_envs))
     started = time.perf_counter()
     result: dict[str, Any] = {"args": asdict(args), "episodes_per_seed": per_seed_episodes, "setups": {}}
@@ -155,7 +152,8 @@ def run_experiment(args: ExperimentArgs) -> dict[str, Any]:
         for k, seed in enumerate(args.seeds):
             train_args = Args(
                 exp_name="experiment", runs_dir=args.runs_dir, seed=seed, setup=setup, preset=args.preset,
-                resolution=args.resolution, updates=args.updates, eps_decay=args.eps_end ** (1.0 / args.updates),
+                resolution=args.resolution, steps=args.steps, num_envs=num_envs, max_objects=args.max_objects,
+                updates=args.updates, eps_decay=args.eps_end ** (1.0 / args.updates),
                 checkpoint_every=max(1, args.updates // 4), threads=args.threads, progress=args.progress,
             )  # fmt: skip
             run_dir = train(train_args)

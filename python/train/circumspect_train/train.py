@@ -34,7 +34,16 @@ from tqdm import tqdm
 import circumspect as cs
 from circumspect_train import checkpoint, output_lock, rl, streams
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import frame_input, make_env, peek_next_delta, pick_device, rig_for, scene_seed, visit
+from circumspect_train.envs import (
+    EnvArgs,
+    frame_input,
+    make_env,
+    peek_next_delta,
+    pick_device,
+    rig_for,
+    scene_seed,
+    visit,
+)
 from circumspect_train.geometry import Rig
 from circumspect_train.model import ModelConfig, ModelState, QInputs, SceneModel, cat_q_inputs, model_config
 from circumspect_train.perception import DenseOutput, PairState, cat_states
@@ -47,7 +56,7 @@ TIMING_METRICS = frozenset(
 
 
 @dataclass
-class Args:
+class Args(EnvArgs):
     """Arguments of a training run."""
 
     exp_name: str = "circumspect"
@@ -62,14 +71,6 @@ class Args:
     """Scene setup: ``plain`` or ``occluder``."""
     min_objects: int = 3
     """Fewest objects per scene."""
-    max_objects: int = 6
-    """Most objects per scene (M)."""
-    resolution: int = 64
-    """Square image side in pixels."""
-    steps: int = 14
-    """Frames per episode (T)."""
-    num_envs: int = 16
-    """Episodes per batch per rank (at least 2: batchnorm needs a batch)."""
     env_groups: int = 1
     """Split each batch into this many env groups that take turns: while the model acts on
     one group, the previous group's env step (scene rendering) runs in a background thread.
@@ -168,8 +169,6 @@ class Args:
     """Continue the run from its checkpoint (same run name)."""
     device: str = "auto"
     """``auto`` (CUDA if available), ``cpu``, ``cuda`` or ``cuda:N``."""
-    threads: int = 2
-    """Torch intra-op CPU threads (per rank)."""
     torch_deterministic: bool = True
     """Set ``torch.backends.cudnn.deterministic``."""
     progress: bool = True
