@@ -349,3 +349,44 @@ impl SceneDrawer {
         Ok(())
     }
 }
+
+/// Scenes built by hand for the unit tests of this module.
+#[cfg(test)]
+mod testing {
+    use circumspect_scene::{Colour, Occluder, Scene, SceneObject, Setup, Shape};
+
+    /// An object with mask id `id`, no rotation unless `rotation` says otherwise.
+    pub(super) fn object(
+        id: usize,
+        shape: Shape,
+        size_m: f32,
+        position_world: [f32; 3],
+        rotation: [f32; 4],
+    ) -> SceneObject {
+        SceneObject {
+            id,
+            shape,
+            colour: Colour::ALL[id % Colour::ALL.len()],
+            size_m,
+            position_world,
+            rotation,
+        }
+    }
+
+    /// A scene of `objects` and `occluder`, nothing resting on anything.
+    pub(super) fn scene(objects: Vec<SceneObject>, occluder: Option<Occluder>) -> Scene {
+        Scene {
+            seed: 0,
+            index: 0,
+            setup: if occluder.is_some() {
+                Setup::Occluder
+            } else {
+                Setup::Plain
+            },
+            objects,
+            rests_on: Vec::new(),
+            occluder,
+            attempts: 1,
+        }
+    }
+}

@@ -165,4 +165,58 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn rows_are_padded_to_the_copy_alignment() {
+        // 8 bytes a texel, rows a multiple of 256 bytes.
+        for (width, height, bytes_per_row, view_bytes) in [
+            (1, 3, 256, 768),
+            (32, 2, 256, 512),
+            (33, 1, 512, 512),
+            (100, 10, 1024, 10_240),
+        ] {
+            let layout = Layout::new(width, height);
+            assert_eq!(layout.bytes_per_row, bytes_per_row, "width {width}");
+            assert_eq!(layout.view_bytes(), view_bytes, "{width}x{height}");
+        }
+    }
+
+    #[test]
+    fn unpack_puts_each_layer_in_the_place_of_its_request() {
+        // Layer l, pixel p: depth 100 l + p, colour (l, p, 7), mask 10 + l; row padding 0xaa.
+        let layout = Layout::new(3, 2);
+        let mut data = vec![0xaa_u8; 3 * 512];
+        for layer in 0..3 {
+            for p in 0..6 {
+                let at = layer * 512 + (p / 3) * 256 + 8 * (p % 3);
+                let depth = (100 * layer + p) as f32;
+                data[at..at + 4].copy_from_slice(&depth.to_le_bytes());
+                data[at + 4..at + 8].copy_from_slice(&[layer as u8, p as u8, 7, 10 + layer as u8]);
+            }
+        }
+        // Layer 0 holds request 2, layer 1 request 0, layer 2 request 1.
+        let order = [2, 0, 1];
+        let layer_of_request = [1, 2, 0];
+        for threads in [1, 2, 3, 8] {
+            let (mut rgb, mut depth_m, mut mask) = (vec![0; 3 * 18], vec![0.0; 18], vec![0; 18]);
+            let out = FrameParts {
+                rgb: &mut rgb,
+                depth_m: &mut depth_m,
+                mask: &mut mask,
+            };
+            unpack(&data, &layout, &order, out, threads);
+            for (request, layer) in layer_of_request.into_iter().enumerate() {
+                for p in 0..6 {
+                    let i = 6 * request + p;
+                    assert_eq!(
+                        depth_m[i].to_bits(),
+                        ((100 * layer + p) as f32).to_bits(),
+                        "{threads} threads"
+                    );
+                    assert_eq!(&rgb[3 * i..3 * i + 3], &[layer as u8, p as u8, 7]);
+                    assert_eq!(mask[i], 10 + layer as u8);
+                }
+            }
+        }
+    }
 }
