@@ -16,9 +16,10 @@ use crate::mesh::Vertex;
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable)]
 pub(super) struct InstanceRaw {
-    /// The first three rows of `world_from_object`.
-    world_rows: [[f32; 4]; 3],
-    /// Direction towards the light, object frame.
+    /// The first three rows of `world_from_mesh` (the shader's `world_row0..2`, locations
+    /// 2 to 4).
+    world_from_mesh: [[f32; 4]; 3],
+    /// Direction towards the light in the object's coordinate frame.
     light_obj: [f32; 3],
     /// Albedo r | g << 8 | b << 16 | mask << 24.
     colour: u32,
@@ -30,9 +31,9 @@ pub(super) fn packed_colour(rgb: [u8; 3], mask: u8) -> u32 {
     u32::from(rgb[0]) | u32::from(rgb[1]) << 8 | u32::from(rgb[2]) << 16 | u32::from(mask) << 24
 }
 
-/// The projection of K: camera-frame point → clip coordinates, with `w` = camera z and the
-/// pixel grid of K exactly (pixel `(i, j)` covers `[i, i+1) × [j, j+1)` in K's image
-/// coordinates).
+/// The projection of K: a point in the camera coordinate frame → clip coordinates, with
+/// `w` = camera z and the pixel grid of K exactly (pixel `(i, j)` covers
+/// `[i, i+1) × [j, j+1)` in K's image coordinates).
 pub(super) fn clip_from_camera(k: &Intrinsics) -> Mat4 {
     let (w, h) = (k.width as f32, k.height as f32);
     let a = FAR_M / (FAR_M - NEAR_M);
@@ -55,7 +56,7 @@ pub(super) fn instance(
 ) -> InstanceRaw {
     let t = world_from_mesh.transpose();
     InstanceRaw {
-        world_rows: [
+        world_from_mesh: [
             t.x_axis.to_array(),
             t.y_axis.to_array(),
             t.z_axis.to_array(),
@@ -143,8 +144,8 @@ pub(super) fn push_scene_instances(
     })
 }
 
-/// The frustum of K as planes `(n, d)` in the camera frame, inside where `n·p + d >= 0`,
-/// `inset_px` inside the image border and in front of twice the near plane.
+/// The frustum of K as planes `(n, d)` in the camera coordinate frame, inside where
+/// `n·p + d >= 0`, `inset_px` inside the image border and in front of twice the near plane.
 pub(super) fn frustum_planes(k: &Intrinsics, inset_px: f32) -> [(Vec3, f32); 5] {
     let (w, h) = (k.width as f32, k.height as f32);
     let e = inset_px;
@@ -177,7 +178,7 @@ pub(super) fn nothing_clipped(
 
 /// The ground disk's part inside the view's frustum (cut `GROUND_INSET_PX` inside the
 /// image border and in front of the near plane, so the rasteriser clips none of it), as
-/// a triangle fan appended to `out` in the world frame.
+/// a triangle fan appended to `out` in the world coordinate frame.
 pub(super) fn push_ground(
     camera_from_world: Mat4,
     planes: &[(Vec3, f32); 5],
@@ -271,7 +272,8 @@ mod tests {
         .inverse()
     }
 
-    /// The camera-frame point seen at pixel `(u, v)` at depth `z` through `k`.
+    /// The point in the camera coordinate frame seen at pixel `(u, v)` at depth `z`
+    /// through `k`.
     fn seen_at(k: &Intrinsics, u: f32, v: f32, z: f32) -> Vec3 {
         Vec3::new((u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z)
     }
@@ -316,7 +318,7 @@ mod tests {
         );
         let raw = instance(world_from_mesh, Vec3::new(0.0, 0.6, 0.8), 0xdead_beef, 3);
         assert_eq!(
-            raw.world_rows,
+            raw.world_from_mesh,
             [
                 [2.0, 0.0, 0.0, 5.0],
                 [0.0, 3.0, 0.0, 6.0],

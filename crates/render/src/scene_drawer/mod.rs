@@ -34,7 +34,8 @@ pub const NEAR_M: f32 = 0.01;
 pub const FAR_M: f32 = 100.0;
 /// Colour of pixels where nothing was hit.
 pub const SKY_RGB: [u8; 3] = [170, 190, 215];
-/// Direction towards the (directional) light, world frame, before normalisation.
+/// Direction towards the (directional) light in the world coordinate frame, before
+/// normalisation.
 pub const LIGHT_TOWARDS_WORLD: [f32; 3] = [0.4, 0.25, 1.0];
 
 /// Mesh kinds: the six shapes in catalog order, then the occluder. The ground is drawn
@@ -81,7 +82,8 @@ pub struct SceneDrawer {
     instances: Vec<InstanceRaw>,
     ground_buffer: Option<wgpu::Buffer>,
     ground_vertices: Vec<Vertex>,
-    /// The ground disk's outline (world frame), cut to each view's frustum per render.
+    /// The ground disk's outline (world coordinate frame), cut to each view's frustum per
+    /// render.
     ground_ring: Vec<Vec3>,
     pass_views: Vec<u8>,
     /// Radius of each unit-size mesh about its origin.

@@ -1,5 +1,6 @@
 // Flat-colour Lambert + ambient shading of instanced meshes. One Rg32Uint target per
-// pixel: x = bits of camera-frame depth (metres, f32), y = r | g << 8 | b << 16 | mask << 24.
+// pixel: x = bits of the depth along the camera's z axis (metres, f32),
+// y = r | g << 8 | b << 16 | mask << 24.
 //
 // A render pass draws one scene for up to MAX_VIEWS views of it. Where the device has
 // multiview, the host replaces VIEW_INDEX_PARAM by the `view_index` builtin and VIEW_INDEX
@@ -29,6 +30,7 @@ struct VertexOut {
 fn vs_main(
     @location(0) position: vec3<f32>,
     @location(1) normal: vec3<f32>,
+    // The rows of the instance's world_from_mesh.
     @location(2) world_row0: vec4<f32>,
     @location(3) world_row1: vec4<f32>,
     @location(4) world_row2: vec4<f32>,
@@ -47,7 +49,7 @@ fn vs_main(
     }
     var out: VertexOut;
     out.position = clip;
-    // clip.w is the camera-frame z: the projection's last row is (0, 0, 1, 0).
+    // clip.w is z in the camera coordinate frame: the projection's last row is (0, 0, 1, 0).
     out.depth_m = clip.w;
     // Lambert + ambient per vertex, interpolated across the triangle (Gouraud).
     out.shade = AMBIENT + DIFFUSE * max(dot(normal, light_obj), 0.0);
