@@ -22,7 +22,7 @@ if str(TRAIN_SRC) not in sys.path:
 import torch  # noqa: E402
 
 import circumspect as cs  # noqa: E402
-from circumspect_train import evaluate, rl, stats, streams  # noqa: E402
+from circumspect_train import evaluate, geometry, rl, stats, streams  # noqa: E402
 from circumspect_train.envs import DEFAULT_ACTIONS, frame_input, make_env, rig_for, visit  # noqa: E402
 from circumspect_train.geometry import Motion, Rig  # noqa: E402
 from circumspect_train.model import (  # noqa: E402
@@ -108,6 +108,59 @@ def test_point_map_puts_each_object_s_pixels_around_its_centre() -> None:
             checked += 1
     assert checked >= 8
     assert (points[torch.as_tensor(mask == 0)[:, None].expand(-1, 3, -1, -1)] == 0).all()  # no hit, no point
+
+
+def _segment_hits_box(start: np.ndarray, end: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:
+    """Slab test: does the segment start→end pass through the axis-aligned box?"""
+    d = end - start
+    low, high = 0.0, 1.0
+    for k in range(3):
+        if abs(d[k]) < 1e-12:
+            if abs(start[k] - centre[k]) > half[k]:
+                return False
+            continue
+        t0, t1 = sorted(((centre[k] - half[k] - start[k]) / d[k], (centre[k] + half[k] - start[k]) / d[k]))
+        low, high = max(low, t0), min(high, t1)
+    return low <= high
+
+
+def test_coverage_marks_what_a_view_shows_and_counts_what_another_would_reveal() -> None:
+    config = cs.SceneConfig(setup="occluder", resolution=(64, 64))
+    scene = cs.generate_scene(config, seed=0, index=0)
+    rig = Rig(config, CPU)
+    depth = torch.as_tensor(cs.Renderer().render(scene, views=[0])["depth"]).float()
+    seen, height = rig.seen_cells(depth, torch.tensor([0]))
+    visited = geometry.Visits(torch.zeros(1, rig.n_views), seen, height)
+    grid, reach = geometry.COVERAGE_GRID, rig.coverage_reach_m
+    size = 2 * reach / grid
+    box = scene.occluder
+    centre, half = np.array(box["position_world"]), np.array(box["half_extents_m"])
+    eye = np.asarray(config.camera_poses())[0, :3, 3]
+    hidden, open_cells = [], []
+    for i in range(grid):
+        for j in range(grid):
+            x, y = (i + 0.5) * size - reach, (j + 0.5) * size - reach
+            if x * x + y * y > reach * reach or (abs(x - centre[0]) <= half[0] and abs(y - centre[1]) <= half[1]):
+                continue
+            # The whole cell lies in the box's shadow when the sight line to its centre passes
+            # through the box shrunk by a cell on every side.
+            if _segment_hits_box(eye, np.array([x, y, 0.0]), centre, half - size):
+                hidden.append(i * grid + j)
+            elif not any(
+                _segment_hits_box(eye, np.array([x, y, 0.0]), np.array(o["position_world"]), np.full(3, 0.2))
+                for o in scene.objects
+            ) and not _segment_hits_box(eye, np.array([x, y, 0.0]), centre, half + size):
+                open_cells.append(i * grid + j)
+    assert len(hidden) >= 10 and len(open_cells) >= 100
+    assert seen[0, hidden].sum() == 0  # nothing behind the occluder was seen
+    assert seen[0, open_cells].mean() > 0.97  # the open ground was
+    top = rig.area_cells.view(grid, grid)
+    i0 = int((centre[0] + reach) / size)
+    assert top[i0, i0] == 1 and 0.45 <= height[0].view(grid, grid)[i0, i0] <= 0.5 + 1e-3  # the box's top
+    # The view across the ring sees behind the box; the next one along barely more than view 0.
+    opposite, beside = rig.revealed(visited, torch.tensor([[config.n_views // 2, 1]]))[0]
+    assert opposite > 3 * beside and opposite * rig.area_cells.sum() >= 0.5 * len(hidden)
+    assert torch.equal(rig.revealed(visited, torch.tensor([[0]])), rig.revealed(visited, torch.tensor([[0]])))
 
 
 def test_view_table_and_lookahead_agree_with_the_env() -> None:

@@ -548,7 +548,7 @@ def test_the_q_replay_keeps_the_last_updates_and_samples_their_rows() -> None:
         inputs = QInputs(
             s, torch.zeros(rows, NUM_PAIRS, 6), torch.zeros(rows, NUM_PAIRS, 3), torch.zeros(rows, views),
             torch.zeros(rows, n_actions, views), torch.eye(3).repeat(rows, n_actions, 1, 1),
-            torch.zeros(rows, n_actions, 3),
+            torch.zeros(rows, n_actions, 3), torch.zeros(rows), torch.zeros(rows, n_actions),
         )  # fmt: skip
         return inputs, s[:, :1].repeat(1, n_actions)
 

@@ -34,7 +34,7 @@ os.environ.setdefault("CIRCUMSPECT_RENDER_LANES", "1")
 
 import circumspect as cs
 from circumspect_train import streams
-from circumspect_train.geometry import Rig
+from circumspect_train.geometry import Rig, Visits
 from circumspect_train.model import FrameInput, ModelConfig, ModelState, SceneModel, cat_frames
 
 
@@ -128,19 +128,37 @@ def rig_for(config: ModelConfig, env: cs.BatchEnv, device: torch.device) -> Rig 
     """The camera rig of ``env`` (and its action set) as tensors, if the model uses geometry
     (point maps, ego-motion, lookahead)."""
     if config.geometry_input or config.enumerate_head == "pairs":
-        return Rig(env.config, device, env.view_table())
+        return Rig(env.config, device, env.view_table(), coverage=config.q_memory and config.q_coverage)
     return None
 
 
-def visit(visited: torch.Tensor | None, labels: dict[str, np.ndarray], rig: Rig | None) -> torch.Tensor | None:
-    """Absolute view-visit counts [B, V] after seeing this frame's views (None starts an
-    episode); None without a rig."""
+def visit(
+    visited: Visits | None,
+    labels: dict[str, np.ndarray],
+    rig: Rig | None,
+    obs: dict[str, np.ndarray] | None = None,
+) -> Visits | None:
+    """What the episode has seen after this frame (None starts an episode): the absolute
+    view-visit counts, and with ``obs`` the coverage grid's cells that its depth shows
+    (without ``obs``, or with a rig that keeps no coverage, it stays as it was); None without
+    a rig."""
     if rig is None:
         return None
     views = torch.as_tensor(np.asarray(labels["view"]), device=rig.device)
     if visited is None:
-        visited = torch.zeros(views.shape[0], rig.n_views, device=rig.device)
-    return visited.scatter_add(1, views[:, None], torch.ones(views.shape[0], 1, device=rig.device))
+        cells = rig.area_cells.shape[0]
+        visited = Visits(
+            torch.zeros(views.shape[0], rig.n_views, device=rig.device),
+            torch.zeros(views.shape[0], cells, device=rig.device),
+            torch.zeros(views.shape[0], cells, device=rig.device),
+        )
+    counts = visited.counts.scatter_add(1, views[:, None], torch.ones(views.shape[0], 1, device=rig.device))
+    seen, height = visited.seen, visited.height
+    if obs is not None and rig.coverage:
+        depth = torch.as_tensor(np.asarray(obs["depth"]), device=rig.device).float()
+        now_seen, now_height = rig.seen_cells(depth, views)
+        seen, height = torch.maximum(seen, now_seen), torch.maximum(height, now_height)
+    return Visits(counts, seen, height)
 
 
 def frame_input(
@@ -150,7 +168,7 @@ def frame_input(
     rig: Rig | None,
     depth_scale_m: float,
     device: torch.device,
-    visited: torch.Tensor | None = None,
+    visited: Visits | None = None,
 ) -> FrameInput:
     """One observation as model input: the image (:func:`frame_tensor`) and, with a ``rig``, the
     point map and the ego-motion from ``previous_views`` (None on an episode's first frame) to
@@ -171,7 +189,7 @@ def peek_next_delta(
     env: cs.BatchEnv,
     state: ModelState,
     previous_views: torch.Tensor | None,
-    visited: torch.Tensor | None,
+    visited: Visits | None,
     rig: Rig | None,
     device: torch.device,
     screen_uv_visible_only: bool = False,
@@ -184,7 +202,9 @@ def peek_next_delta(
     peeks = [env.peek(np.full(env.num_envs, a, dtype=np.int64)) for a in range(env.n_actions)]
     with torch.no_grad():
         frames = [
-            frame_input(obs, labels, previous_views, rig, config.depth_scale_m, device, visit(visited, labels, rig))
+            frame_input(
+                obs, labels, previous_views, rig, config.depth_scale_m, device, visit(visited, labels, rig, obs)
+            )
             for obs, labels in peeks
         ]
         out, _ = model.step(cat_frames(frames), state.repeat(env.n_actions))

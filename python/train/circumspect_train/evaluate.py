@@ -47,7 +47,7 @@ import circumspect as cs
 from circumspect_train import checkpoint, output_lock, stats, streams
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import BatchArgs, frame_input, make_env, peek_next_delta, pick_device, rig_for, visit
-from circumspect_train.geometry import Rig
+from circumspect_train.geometry import Rig, Visits
 from circumspect_train.model import ModelState, SceneModel, StepOutput
 from circumspect_train.plots import plot_delta, plot_success, plot_trajectories
 
@@ -118,7 +118,7 @@ def choose_actions(
     model: SceneModel,
     state: ModelState,
     views: torch.Tensor,
-    visited: torch.Tensor | None,
+    visited: Visits | None,
     rig: Rig | None,
     rng: np.random.Generator,
     device: torch.device,
@@ -178,7 +178,7 @@ def evaluate_policy(
         rows = slice(r * batch, (r + 1) * batch)
         state: ModelState | None = None
         previous: torch.Tensor | None = None
-        visited: torch.Tensor | None = None
+        visited: Visits | None = None
         kept = [
             {"scene_index": sc.index, "views": [], "predicted": [], "truth": []}
             | ({"scene": sc, "rgb": [], "depth": [], "mask": [], "success": [], "delta": [], "actions": []}
@@ -187,7 +187,7 @@ def evaluate_policy(
         ]  # fmt: skip
         for i in range(steps):
             lab = streams.frame_labels(labels, model.config.resolution, device)
-            visited = visit(visited, labels, rig)
+            visited = visit(visited, labels, rig, obs)
             frame = frame_input(obs, labels, previous, rig, model.config.depth_scale_m, device, visited)
             views = torch.as_tensor(np.asarray(labels["view"]), device=device)
             out, state = model.step(frame, state)

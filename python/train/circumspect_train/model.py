@@ -106,6 +106,9 @@ class ModelConfig:
     CNN-LSTM (whose features the stream losses shape)."""
     dueling: bool = True
     """Q = V + A − mean(A): a state value and per-action advantages (Wang et al., 2016)."""
+    q_coverage: bool = False
+    """With ``q_memory``: the Q head also reads, per action, the share of the placement area
+    that the view it leads to would show for the first time (``geometry.Visits``)."""
 
 
 PAPER_DESIGN = {
@@ -236,6 +239,8 @@ def cat_frames(frames: list[FrameInput]) -> FrameInput:
             torch.cat([x.visits for x in lookaheads]),
             torch.cat([x.next_visits for x in lookaheads]),
             Motion(*(torch.cat([x.motion[k] for x in lookaheads]) for k in range(2))),
+            torch.cat([x.unseen for x in lookaheads]),
+            torch.cat([x.next_unseen for x in lookaheads]),
         )
         if len(lookaheads) == len(frames)
         else None,
@@ -420,6 +425,10 @@ class QInputs(NamedTuple):
     """[B, A, 3, 3] each action's camera-base rotation."""
     translation: torch.Tensor
     """[B, A, 3] each action's camera-base translation."""
+    unseen: torch.Tensor
+    """[B] unseen share of the area in the current field of view."""
+    next_unseen: torch.Tensor
+    """[B, A] the share of the area each action's view would show for the first time."""
 
 
 def cat_q_inputs(parts: list[QInputs]) -> QInputs:
@@ -446,14 +455,16 @@ class QHead(nn.Module):
         self.memory = config.q_memory and config.enumerate_head == "pairs"
         self.detach = config.q_detach
         self.dueling = config.dueling
+        self.coverage = self.memory and config.q_coverage
         e, hh = config.embedding, config.head_hidden
         if self.memory:
             w = self.SET_WIDTH
             self.pair_encoder = nn.Sequential(
                 nn.Linear(MEMORY_FEATURES + 3, w), nn.LeakyReLU(0.1), nn.Linear(w, w), nn.LeakyReLU(0.1)
             )
-            self.value = _mlp(e + w + total_views, hh, 1)
-            self.advantage = _mlp(e + w + total_views, hh, 1)
+            extra = 1 if self.coverage else 0
+            self.value = _mlp(e + w + total_views + extra, hh, 1)
+            self.advantage = _mlp(e + w + total_views + extra, hh, 1)
         elif self.dueling:
             self.value = _mlp(e, hh, 1)
             self.advantage = _mlp(e, hh, config.n_actions)
@@ -479,18 +490,25 @@ class QHead(nn.Module):
         if self.detach:
             s, features, position = s.detach(), features.detach(), position.detach()
         rotation, translation = lookahead.motion
-        return QInputs(s, features, position, lookahead.visits, lookahead.next_visits, rotation, translation)
+        return QInputs(
+            s, features, position, lookahead.visits, lookahead.next_visits, rotation, translation,
+            lookahead.unseen, lookahead.next_unseen,
+        )  # fmt: skip
 
     def score(self, x: QInputs) -> torch.Tensor:
         """The action-conditioned head's Q [B, A] from its :meth:`inputs`."""
         now = self.pair_encoder(torch.cat([x.features, x.position], dim=2)).sum(dim=1)  # [B, W]
-        value = self.value(torch.cat([x.s, now, torch.log1p(x.visits)], dim=1))  # [B, 1]
+        value_in = [x.s, now, torch.log1p(x.visits)] + ([x.unseen[:, None]] if self.coverage else [])
+        value = self.value(torch.cat(value_in, dim=1))  # [B, 1]
         moved = torch.einsum("baij,bpj->bapi", x.rotation, x.position) + x.translation[:, :, None, :]  # [B, A, P, 3]
         n_actions = moved.shape[1]
         per_pair = torch.cat([x.features[:, None].expand(-1, n_actions, -1, -1), moved], dim=3)
         after = self.pair_encoder(per_pair).sum(dim=2)  # [B, A, W]
         context = x.s[:, None].expand(-1, n_actions, -1)
-        advantage = self.advantage(torch.cat([context, after, torch.log1p(x.next_visits)], dim=2)).squeeze(2)
+        advantage_in = [context, after, torch.log1p(x.next_visits)] + (
+            [x.next_unseen[..., None]] if self.coverage else []
+        )
+        advantage = self.advantage(torch.cat(advantage_in, dim=2)).squeeze(2)
         if self.dueling:
             advantage = advantage - advantage.mean(dim=1, keepdim=True)
         return value + advantage

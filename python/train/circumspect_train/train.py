@@ -44,7 +44,7 @@ from circumspect_train.envs import (
     scene_seed,
     visit,
 )
-from circumspect_train.geometry import Rig
+from circumspect_train.geometry import Rig, Visits
 from circumspect_train.model import ModelConfig, ModelState, QInputs, SceneModel, cat_q_inputs, model_config
 from circumspect_train.perception import DenseOutput, PairState, cat_states
 
@@ -116,6 +116,9 @@ class Args(EnvArgs):
     """Override: the Q loss does not train the shared CNN-LSTM."""
     dueling: bool | None = None
     """Override: dueling Q head (V + A − mean A)."""
+    q_coverage: bool | None = None
+    """Override: the Q head also reads how much of the placement area each action's view would
+    show for the first time."""
     lr: float = 1e-3
     """Adam learning rate."""
     readout_lr: float = 3e-3
@@ -214,6 +217,7 @@ def model_config_from_args(args: Args, n_actions: int, n_views: int = 36, n_ring
         q_memory=args.q_memory,
         q_detach=args.q_detach,
         dueling=args.dueling,
+        q_coverage=args.q_coverage,
     )
 
 
@@ -320,7 +324,7 @@ def peek_advantages(
     env: cs.BatchEnv,
     state: ModelState,
     views: torch.Tensor | None,
-    visited: torch.Tensor | None,
+    visited: Visits | None,
     rig: Rig | None,
     device: torch.device,
     screen_uv_visible_only: bool,
@@ -368,7 +372,7 @@ def run_episode(
     pending: list[Future[tuple[tuple[Any, Any], float]] | None] = [None] * len(envs)
     states: list[ModelState | None] = [None] * len(envs)
     previous_views: list[torch.Tensor | None] = [None] * len(envs)
-    visited: list[torch.Tensor | None] = [None] * len(envs)
+    visited: list[Visits | None] = [None] * len(envs)
     embeddings: list[torch.Tensor] = []
     frame_labels: list[streams.FrameLabels] = []
     pair_states: list[PairState] = []
@@ -389,7 +393,7 @@ def run_episode(
             obs, labels = current[g]
             mask = obs["mask"] if model.pairs else None
             group_labels.append(streams.frame_labels(labels, config.resolution, device, mask))
-            visited[g] = visit(visited[g], labels, rig)
+            visited[g] = visit(visited[g], labels, rig, obs)
             frame = frame_input(obs, labels, previous_views[g], rig, config.depth_scale_m, device, visited[g])
             if rig is not None:
                 previous_views[g] = torch.as_tensor(np.asarray(labels["view"]), device=device)
