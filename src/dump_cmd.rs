@@ -14,11 +14,11 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use circumspect_episode::add_depth_noise;
-use circumspect_episode::dataset::{
+use circumspect_dataset::{
     sha256_file, shard_file_name, sync_dir, DepthEncoding, Manifest, ShardEntry, ShardWriter,
     FORMAT_VERSION, MANIFEST_FILE, MAX_SCENE_INDEX,
 };
+use circumspect_episode::add_depth_noise;
 use circumspect_render::{visible_pixels, Backend, Frames, RenderRequest, Renderer};
 use circumspect_scene::{generate_scenes, CameraRig, Scene, SceneConfig};
 

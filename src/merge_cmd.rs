@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use circumspect_episode::dataset::{
+use circumspect_dataset::{
     sha256_file, shard_file_name, sync_dir, Manifest, ShardEntry, MANIFEST_FILE,
 };
 use rayon::prelude::*;

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use circumspect_episode::dataset::{DatasetReader, MANIFEST_FILE};
+use circumspect_dataset::{DatasetError, DatasetReader, MANIFEST_FILE};
 use circumspect_episode::{
     BatchEnv, DatasetSource, EnvConfig, EpisodeError, FrameSource, LiveSource,
 };
@@ -124,7 +124,7 @@ fn dataset_source_refuses_other_config_seed_and_bad_files() {
     ));
     assert!(matches!(
         source.scenes(&config(), 5, &[7]),
-        Err(EpisodeError::Dataset { .. })
+        Err(EpisodeError::Dataset(DatasetError::File { .. }))
     ));
 
     // Truncated shard: a named error, not a panic.
@@ -133,7 +133,7 @@ fn dataset_source_refuses_other_config_seed_and_bad_files() {
     std::fs::write(&shard, &bytes[..bytes.len() / 2]).unwrap();
     let mut reader = DatasetReader::open(&dir).unwrap();
     match reader.scene(0) {
-        Err(EpisodeError::Dataset { path, .. }) => assert_eq!(path, shard),
+        Err(DatasetError::File { path, .. }) => assert_eq!(path, shard),
         other => panic!("expected a Dataset error, got {other:?}"),
     }
     // Foreign file of the right size.
@@ -141,13 +141,13 @@ fn dataset_source_refuses_other_config_seed_and_bad_files() {
     let mut reader = DatasetReader::open(&dir).unwrap();
     assert!(matches!(
         reader.frames(1, &[0]),
-        Err(EpisodeError::Dataset { .. })
+        Err(DatasetError::File { .. })
     ));
     // Missing manifest.
     std::fs::remove_file(dir.join(MANIFEST_FILE)).unwrap();
     assert!(matches!(
         DatasetReader::open(&dir),
-        Err(EpisodeError::Dataset { .. })
+        Err(DatasetError::File { .. })
     ));
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -235,7 +235,7 @@ fn a_chunk_header_that_disagrees_with_the_summary_is_an_error_not_an_allocation(
     let mut reader = DatasetReader::open(&dir).unwrap();
     let err = reader.frames(0, &[0]).unwrap_err();
     assert!(
-        matches!(&err, EpisodeError::Dataset { reason, .. } if reason.contains("disagrees")),
+        matches!(&err, DatasetError::File { reason, .. } if reason.contains("disagrees")),
         "{err:?}"
     );
     // Nothing of the bad chunk was cached: asking again gives the error again.
@@ -266,7 +266,7 @@ fn a_record_inside_a_chunk_that_overruns_it_is_an_error_not_an_allocation() {
     let mut reader = DatasetReader::open(&dir).unwrap();
     let err = reader.ground_truth_json(0).unwrap_err();
     assert!(
-        matches!(&err, EpisodeError::Dataset { reason, .. } if reason.contains("chunk at")),
+        matches!(&err, DatasetError::File { reason, .. } if reason.contains("chunk at")),
         "{err:?}"
     );
     std::fs::remove_dir_all(&dir).unwrap();

@@ -1,4 +1,4 @@
-//! The dataset reader (`circumspect_episode::dataset::DatasetReader`) on a dump directory
+//! The dataset reader (`circumspect_dataset::DatasetReader`) on a dump directory
 //! with one fuzzed file: it must return errors, never panic.
 //!
 //! Input byte 0 chooses what is fuzzed, the rest is that file's content:
@@ -18,7 +18,7 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
-use circumspect_episode::dataset::{DatasetReader, MANIFEST_FILE};
+use circumspect_dataset::{DatasetReader, MANIFEST_FILE};
 use libfuzzer_sys::fuzz_target;
 
 const SHARD_FILE: &str = "shard-00000.mcap";

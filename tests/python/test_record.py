@@ -110,7 +110,7 @@ QUARTER_TURN_Y = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 def primitive(
     shape: str, size: float, position: Any, rotation: np.ndarray, rgba: tuple[float, ...]
 ) -> tuple[str, np.ndarray]:
-    """The dump's primitive of one object (`scene_update` in shard_writer.rs, `Shape::dims` in
+    """The dump's primitive of one object (`scene_update` in convert.rs, `Shape::dims` in
     catalog.rs) as (kind, [position 3, rotation 9, size 3, bottom, top, rgba 4])."""
     kind, top, extent = {
         "cube": ("cube", 1.0, (size, size, size)),

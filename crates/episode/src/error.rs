@@ -2,7 +2,8 @@
 //!
 //! Every fallible public function in `circumspect-episode` returns [`EpisodeError`]. Each
 //! variant carries enough to find the bad value without a debugger (env and step of a bad
-//! loss; the wrapped assignment errors name the matrix, row and column of a bad cost). The
+//! loss; the wrapped assignment errors name the matrix, row and column of a bad cost, the
+//! wrapped dataset errors the file at fault). The
 //! enum is deliberately not `#[non_exhaustive]`, so the Python bindings can map it with one
 //! exhaustive `match`; adding a variant is a visible change there, which is the point.
 
@@ -76,14 +77,9 @@ pub enum EpisodeError {
     #[error(transparent)]
     Assignment(#[from] circumspect_assignment::AssignmentError),
 
-    /// A dataset file is missing, truncated, foreign or malformed, or cannot be written.
-    #[error("dataset file {}: {reason}", path.display())]
-    Dataset {
-        /// The file (shard or manifest) at fault.
-        path: std::path::PathBuf,
-        /// What is wrong with it.
-        reason: String,
-    },
+    /// Reading a dump failed: a dataset file is missing, truncated, foreign or malformed.
+    #[error(transparent)]
+    Dataset(#[from] circumspect_dataset::DatasetError),
 
     /// A dataset was dumped with another config or seed than the one asked for.
     #[error("dataset {}: {what} differs: asked for {expected}, the dump holds {found}", path.display())]

@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use circumspect_episode::{DatasetReader, DatasetSource, FrameSource};
+use circumspect_dataset::{DatasetError, DatasetReader};
+use circumspect_episode::{DatasetSource, FrameSource};
 use circumspect_scene::SceneConfig;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -38,7 +39,7 @@ impl PyDataset {
     fn with_reader<T: Send>(
         &self,
         py: Python<'_>,
-        f: impl FnOnce(&mut DatasetReader) -> Result<T, circumspect_episode::EpisodeError> + Send,
+        f: impl FnOnce(&mut DatasetReader) -> Result<T, DatasetError> + Send,
     ) -> PyResult<T> {
         py.detach(|| match self.inner.lock() {
             Ok(mut reader) => Ok(f(&mut reader)),

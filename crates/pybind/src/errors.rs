@@ -3,6 +3,7 @@
 //! The classes live in `circumspect/errors.py` (so that they can also subclass `ValueError`,
 //! `OSError` or `RuntimeError`); this module looks them up once and raises them.
 
+use circumspect_dataset::DatasetError;
 use circumspect_episode::{AssignmentError, EpisodeError};
 use circumspect_render::RenderError;
 use circumspect_scene::SceneError;
@@ -102,6 +103,13 @@ fn assignment_kind(e: &AssignmentError) -> Kind {
     }
 }
 
+fn dataset_kind(e: &DatasetError) -> Kind {
+    match e {
+        DatasetError::File { .. } => Kind::Dataset,
+        DatasetError::Shape { .. } | DatasetError::InvalidArgument { .. } => Kind::Input,
+    }
+}
+
 fn episode_kind(e: &EpisodeError) -> Kind {
     match e {
         EpisodeError::Shape { .. }
@@ -112,7 +120,8 @@ fn episode_kind(e: &EpisodeError) -> Kind {
         EpisodeError::Scene(inner) => scene_kind(inner),
         EpisodeError::Render(inner) => render_kind(inner),
         EpisodeError::Assignment(inner) => assignment_kind(inner),
-        EpisodeError::Dataset { .. } | EpisodeError::DatasetMismatch { .. } => Kind::Dataset,
+        EpisodeError::Dataset(inner) => dataset_kind(inner),
+        EpisodeError::DatasetMismatch { .. } => Kind::Dataset,
     }
 }
 
@@ -140,6 +149,12 @@ impl<T> IntoPyErr<T> for Result<T, RenderError> {
 impl<T> IntoPyErr<T> for Result<T, AssignmentError> {
     fn py(self) -> PyResult<T> {
         self.map_err(|e| error(assignment_kind(&e), e.to_string()))
+    }
+}
+
+impl<T> IntoPyErr<T> for Result<T, DatasetError> {
+    fn py(self) -> PyResult<T> {
+        self.map_err(|e| error(dataset_kind(&e), e.to_string()))
     }
 }
 

@@ -24,8 +24,8 @@ the same time), in this order:
   the predictions as numbers (camera-base and world positions).
 
 The topics, frame ids, encodings, schemas and primitives are those of ``circumspect dump``
-(``crates/episode/src/dataset/shard_writer.rs``), so a recording and a dump shard look the
-same in Foxglove; ``/predicted`` and ``/metrics`` are new, and ``/scene`` is repeated at every
+(``format.rs``, ``schemas/`` and ``convert.rs`` in ``crates/dataset/src/``), so a recording
+and a dump shard look the same in Foxglove; ``/predicted`` and ``/metrics`` are new, and ``/scene`` is repeated at every
 frame (a dump writes it once per scene) so that any frame shows the objects. The true objects are drawn as the
 dump draws them (cones as cylinders with ``top_scale`` 0, capsules as their bounding
 cylinder along the object's x, pyramids as cones, the occluder as a grey cube) in the
@@ -131,7 +131,7 @@ GROUND_TRUTH_SCHEMA = {
         "views": {"type": "array", "items": {"type": "object"}},
     },
 }
-"""The dump's ``/ground_truth`` schema (``GROUND_TRUTH_SCHEMA`` in ``shard_writer.rs``)."""
+"""The dump's ``/ground_truth`` schema (``GROUND_TRUTH_SCHEMA`` in ``crates/dataset/src/schemas/mod.rs``)."""
 
 _PREDICTED_OBJECT = {
     "type": "object",
@@ -230,7 +230,7 @@ def _add_shape(
     color: Color,
 ) -> None:
     """Append the primitive of one object to ``entity``, as the dump draws it (``scene_update``
-    in ``shard_writer.rs``, dimensions of ``Shape::dims`` in ``catalog.rs``)."""
+    in ``convert.rs``, dimensions of ``Shape::dims`` in ``catalog.rs``)."""
     size = float(size_m)
     half = 0.5 * size
 

@@ -1,5 +1,10 @@
 //! `DatasetSource`: a dump directory as a [`FrameSource`], so that `BatchEnv` replays the
 //! stored scenes and frames instead of generating and rendering them.
+//!
+//! The reading is `circumspect-dataset`'s `DatasetReader`; this adapter adds what only an
+//! episode needs: the check that the dump was made with the episode's config and seed, and
+//! the rig's bounds on the views asked for. It neither writes dumps nor caches views (the
+//! reader caches chunks, `BatchEnv` its views).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -7,8 +12,8 @@ use std::sync::Arc;
 use circumspect_render::Frames;
 use circumspect_scene::{CameraRig, Scene, SceneConfig};
 
-use super::dataset_reader::DatasetReader;
-use super::manifest::MANIFEST_FILE;
+use circumspect_dataset::{DatasetReader, MANIFEST_FILE};
+
 use crate::error::EpisodeError;
 use crate::frame_source::FrameSource;
 
@@ -70,7 +75,7 @@ impl FrameSource for DatasetSource {
         self.check(config, seed)?;
         indices
             .iter()
-            .map(|&i| self.reader.scene(i).map(Arc::new))
+            .map(|&i| Ok(Arc::new(self.reader.scene(i)?)))
             .collect()
     }
 

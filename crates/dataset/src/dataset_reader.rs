@@ -10,6 +10,11 @@
 //! whatever length a record inside the chunk claims, so a corrupt record could ask for any
 //! allocation. Here a chunk decompresses into at most the size its (checked) index gives,
 //! and every record's length is checked against what is left of the chunk.
+//!
+//! It only reads: it never repairs or rewrites a dump and does not hash shards (it checks a
+//! shard's size against the manifest, its summary against the file and each chunk's CRC),
+//! and it does not know episodes (`circumspect-episode`'s `DatasetSource` replays a dump
+//! through it).
 
 use std::collections::VecDeque;
 use std::fs::File;
@@ -23,13 +28,13 @@ use mcap::records::{op, Record};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 use prost::Message as _;
 
-use super::foxglove::RawImage;
-use super::manifest::{dataset_error, error_chain, Manifest};
-use super::shard_writer::{
-    log_time_ns, DepthEncoding, CHUNK_SIZE_BYTES, METADATA_NAME, TOPIC_COLOR, TOPIC_DEPTH,
-    TOPIC_GROUND_TRUTH, TOPIC_MASK,
+use crate::error::{dataset_error, error_chain, DatasetError};
+use crate::format::{
+    log_time_ns, DepthEncoding, CHUNK_SIZE_BYTES, COLOR_ENCODING, MASK_ENCODING, METADATA_NAME,
+    TOPIC_COLOR, TOPIC_DEPTH, TOPIC_GROUND_TRUTH, TOPIC_MASK,
 };
-use crate::error::EpisodeError;
+use crate::foxglove::RawImage;
+use crate::manifest::{Manifest, MANIFEST_FILE};
 
 /// Shard indexes (MCAP summaries) kept open at once.
 const CACHED_SHARDS: usize = 4;
@@ -73,12 +78,12 @@ impl DatasetReader {
     /// Open `dir` (reads `manifest.json`; shards are opened when first needed).
     ///
     /// # Errors
-    /// `Dataset` naming the manifest when it is missing, not a manifest, or holds an
+    /// `File` naming the manifest when it is missing, not a manifest, or holds an
     /// invalid config.
-    pub fn open(dir: impl AsRef<Path>) -> Result<Self, EpisodeError> {
+    pub fn open(dir: impl AsRef<Path>) -> Result<Self, DatasetError> {
         let dir = dir.as_ref().to_path_buf();
         let manifest = Manifest::read(&dir)?;
-        let manifest_path = dir.join(super::MANIFEST_FILE);
+        let manifest_path = dir.join(MANIFEST_FILE);
         let config = SceneConfig::from_json_value(manifest.config.clone())
             .map_err(|e| dataset_error(&manifest_path, format!("invalid config: {e}")))?;
         let depth = DepthEncoding::from_name(&manifest.depth)
@@ -157,9 +162,9 @@ impl DatasetReader {
     /// The `/ground_truth` JSON of scene `index` (the document of `circumspect scene`).
     ///
     /// # Errors
-    /// `Dataset` naming the file when the scene is not in the dump or the shard is
+    /// `File` naming the file when the scene is not in the dump or the shard is
     /// missing, truncated or foreign.
-    pub fn ground_truth_json(&mut self, index: u64) -> Result<String, EpisodeError> {
+    pub fn ground_truth_json(&mut self, index: u64) -> Result<String, DatasetError> {
         let t = log_time_ns(index, 0);
         let messages = self.messages_at(index, &[TOPIC_GROUND_TRUTH], t)?;
         let (path, found) = messages;
@@ -175,8 +180,8 @@ impl DatasetReader {
     /// Scene `index`'s ground truth.
     ///
     /// # Errors
-    /// As [`DatasetReader::ground_truth_json`], and `Dataset` when the JSON is not a scene.
-    pub fn scene(&mut self, index: u64) -> Result<Scene, EpisodeError> {
+    /// As [`DatasetReader::ground_truth_json`], and `File` when the JSON is not a scene.
+    pub fn scene(&mut self, index: u64) -> Result<Scene, DatasetError> {
         let json = self.ground_truth_json(index)?;
         let scene: Scene = serde_json::from_str(&json).map_err(|e| {
             dataset_error(
@@ -196,9 +201,9 @@ impl DatasetReader {
     /// The stored frames of `views` of scene `index`, in the order asked.
     ///
     /// # Errors
-    /// `Dataset` naming the file when a view is missing or malformed, or the shard is
+    /// `File` naming the file when a view is missing or malformed, or the shard is
     /// missing, truncated or foreign.
-    pub fn frames(&mut self, index: u64, views: &[usize]) -> Result<Frames, EpisodeError> {
+    pub fn frames(&mut self, index: u64, views: &[usize]) -> Result<Frames, DatasetError> {
         let mut frames = Frames::default();
         for &view in views {
             self.append_view(index, view, &mut frames)?;
@@ -215,7 +220,7 @@ impl DatasetReader {
         index: u64,
         view: usize,
         frames: &mut Frames,
-    ) -> Result<(), EpisodeError> {
+    ) -> Result<(), DatasetError> {
         let t = log_time_ns(index, view);
         let (path, messages) =
             self.messages_at(index, &[TOPIC_COLOR, TOPIC_DEPTH, TOPIC_MASK], t)?;
@@ -263,28 +268,14 @@ impl DatasetReader {
                 Ok(())
             }
         };
-        check(&rgb, "rgb8", 3)?;
-        check(&mask, "mono8", 1)?;
-        match self.depth {
-            DepthEncoding::F32 => {
-                check(&depth, "32FC1", 4)?;
-                frames.depth_m.extend(
-                    depth
-                        .data
-                        .chunks_exact(4)
-                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-                );
-            }
-            DepthEncoding::U16Mm => {
-                check(&depth, "16UC1", 2)?;
-                frames.depth_m.extend(
-                    depth
-                        .data
-                        .chunks_exact(2)
-                        .map(|b| f32::from(u16::from_le_bytes([b[0], b[1]])) / 1000.0),
-                );
-            }
-        }
+        check(&rgb, COLOR_ENCODING, 3)?;
+        check(&mask, MASK_ENCODING, 1)?;
+        check(
+            &depth,
+            self.depth.image_encoding(),
+            self.depth.bytes_per_pixel(),
+        )?;
+        self.depth.decode_into(&depth.data, &mut frames.depth_m);
         frames.rgb.extend_from_slice(&rgb.data);
         frames.mask.extend_from_slice(&mask.data);
         frames.count += 1;
@@ -294,15 +285,15 @@ impl DatasetReader {
     fn shard_path(&self, index: u64) -> PathBuf {
         match self.manifest.shard_of(index) {
             Some((_, s)) => self.dir.join(&s.file),
-            None => self.dir.join(super::MANIFEST_FILE),
+            None => self.dir.join(MANIFEST_FILE),
         }
     }
 
     /// The shard holding scene `index`, opened (or found in the cache).
-    fn shard(&mut self, index: u64) -> Result<usize, EpisodeError> {
+    fn shard(&mut self, index: u64) -> Result<usize, DatasetError> {
         let Some((shard, entry)) = self.manifest.shard_of(index) else {
             return Err(dataset_error(
-                &self.dir.join(super::MANIFEST_FILE),
+                &self.dir.join(MANIFEST_FILE),
                 format!(
                     "scene {index} is not in the dump ({} scenes in finished shards)",
                     self.len()
@@ -350,7 +341,7 @@ impl DatasetReader {
         index: u64,
         topics: &[&str],
         t: u64,
-    ) -> Result<ShardMessages, EpisodeError> {
+    ) -> Result<ShardMessages, DatasetError> {
         let slot = self.shard(index)?;
         let path = self.open[slot].path.clone();
         let summary = Arc::clone(&self.open[slot].summary);
@@ -382,7 +373,7 @@ impl DatasetReader {
         &mut self,
         slot: usize,
         chunk: &mcap::records::ChunkIndex,
-    ) -> Result<usize, EpisodeError> {
+    ) -> Result<usize, DatasetError> {
         let shard = self.open[slot].shard;
         let key = (shard, chunk.chunk_start_offset);
         if let Some(hit) = self
@@ -453,7 +444,7 @@ impl DatasetReader {
     }
 }
 
-fn read_summary(path: &Path, file: &mut File, size: u64) -> Result<mcap::Summary, EpisodeError> {
+fn read_summary(path: &Path, file: &mut File, size: u64) -> Result<mcap::Summary, DatasetError> {
     let not_ours =
         |reason: String| dataset_error(path, format!("not a complete MCAP shard: {reason}"));
     let mut reader =
@@ -545,7 +536,7 @@ fn check_summary_bounds(
     summary: &mcap::Summary,
     size: u64,
     config: &SceneConfig,
-) -> Result<(), EpisodeError> {
+) -> Result<(), DatasetError> {
     let bad = |reason: String| dataset_error(path, format!("corrupt MCAP summary: {reason}"));
     let [w, h] = config.resolution;
     let max_uncompressed = CHUNK_SIZE_BYTES + (16 * u64::from(w) * u64::from(h)).max(64 << 20);
@@ -580,7 +571,7 @@ fn check_metadata(
     path: &Path,
     file: &mut File,
     summary: &mcap::Summary,
-) -> Result<(), EpisodeError> {
+) -> Result<(), DatasetError> {
     let Some(index) = summary
         .metadata_indexes
         .iter()

@@ -1,14 +1,19 @@
 //! `Manifest`: the `manifest.json` of a dump directory (what was dumped, and each shard's
-//! file, scene range, size and checksum).
+//! file, scene range, size and checksum), with the file helpers a dump and a merge share:
+//! shard names, streamed SHA-256, directory fsync.
+//!
+//! It reads and writes the manifest atomically and answers which shard holds a scene; it
+//! does not open shards or check their checksums against it (`DatasetReader` checks sizes,
+//! `circumspect dump` and `circumspect merge` compare checksums), and it does not decide
+//! when a shard is finished.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::EpisodeError;
+use crate::error::{dataset_error, error_chain, DatasetError};
+use crate::format::FORMAT_VERSION;
 
-/// Version of the dump layout (manifest fields, topics, log-time encoding).
-pub const FORMAT_VERSION: u32 = 1;
 /// File name of the manifest inside a dump directory.
 pub const MANIFEST_FILE: &str = "manifest.json";
 
@@ -54,8 +59,8 @@ impl Manifest {
     /// Read and parse `dir/manifest.json`.
     ///
     /// # Errors
-    /// `Dataset` naming the file when it is missing or not a manifest.
-    pub fn read(dir: &Path) -> Result<Self, EpisodeError> {
+    /// `File` naming the file when it is missing or not a manifest.
+    pub fn read(dir: &Path) -> Result<Self, DatasetError> {
         let path = dir.join(MANIFEST_FILE);
         let text = std::fs::read_to_string(&path)
             .map_err(|e| dataset_error(&path, format!("cannot read the manifest: {e}")))?;
@@ -76,8 +81,8 @@ impl Manifest {
     /// Write `dir/manifest.json` atomically: a temporary file, fsync, rename.
     ///
     /// # Errors
-    /// `Dataset` naming the file on I/O failure.
-    pub fn write_atomic(&self, dir: &Path) -> Result<(), EpisodeError> {
+    /// `File` naming the file on I/O failure.
+    pub fn write_atomic(&self, dir: &Path) -> Result<(), DatasetError> {
         use std::io::Write;
         let path = dir.join(MANIFEST_FILE);
         let tmp = dir.join(format!("{MANIFEST_FILE}.tmp"));
@@ -149,8 +154,8 @@ pub fn sync_dir(dir: &Path) {
 /// SHA-256 of a file, lowercase hex, streamed.
 ///
 /// # Errors
-/// `Dataset` naming the file when it cannot be read.
-pub fn sha256_file(path: &Path) -> Result<String, EpisodeError> {
+/// `File` naming the file when it cannot be read.
+pub fn sha256_file(path: &Path) -> Result<String, DatasetError> {
     use sha2::Digest;
     use std::io::Read;
     let io = |e: std::io::Error| dataset_error(path, error_chain(&e));
@@ -172,44 +177,4 @@ pub fn sha256_file(path: &Path) -> Result<String, EpisodeError> {
             let _ = write!(hex, "{b:02x}");
             hex
         }))
-}
-
-/// `e` and the errors beneath it, `outer: inner: ...`: the `mcap` crate's I/O errors say only
-/// "I/O error from writing", and the cause (a full disk, say) is in the source.
-pub(crate) fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut text = e.to_string();
-    let mut source = e.source();
-    while let Some(inner) = source {
-        let inner_text = inner.to_string();
-        if !text.contains(&inner_text) {
-            text = format!("{text}: {inner_text}");
-        }
-        source = inner.source();
-    }
-    text
-}
-
-/// A `Dataset` error about `path`.
-pub(crate) fn dataset_error(path: &Path, reason: impl Into<String>) -> EpisodeError {
-    EpisodeError::Dataset {
-        path: PathBuf::from(path),
-        reason: reason.into(),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::error_chain;
-
-    #[test]
-    fn error_chain_names_the_cause_under_an_mcap_io_error() {
-        // What a full disk looks like from the MCAP writer: the cause is only in the source.
-        let full = mcap::McapError::Io(std::io::Error::from_raw_os_error(28));
-        let text = error_chain(&full);
-        assert!(text.starts_with(&full.to_string()), "{text}");
-        assert!(text.contains("os error 28"), "{text}");
-        // An error that already says its cause is not repeated.
-        let plain = std::io::Error::from_raw_os_error(28);
-        assert_eq!(error_chain(&plain), plain.to_string());
-    }
 }

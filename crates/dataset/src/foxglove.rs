@@ -1,9 +1,10 @@
 //! The Foxglove protobuf messages a dump writes, as `prost` structs that mirror Foxglove's
-//! `.proto` files field for field, and the `FileDescriptorSet` of each schema.
+//! `.proto` files field for field (the field tags are Foxglove's).
 //!
-//! The descriptor sets under `schemas/` were serialised once from the
-//! `foxglove-schemas-protobuf` Python package (each holds the message's file and every file
-//! it imports); MCAP readers use them to decode the messages without the `.proto` sources.
+//! Only the messages and fields a dump uses are here. Their schemas (descriptor sets) are in
+//! `schemas`; building them from scenes, cameras and images is `convert`'s job. In
+//! Foxglove's names a "frame" (`frame_id`, `FrameTransform`) is a coordinate frame, never an
+//! image.
 
 /// `google.protobuf.Timestamp`.
 #[derive(Clone, Copy, PartialEq, prost::Message)]
@@ -33,7 +34,7 @@ pub struct RawImage {
     /// Timestamp of the image.
     #[prost(message, optional, tag = "1")]
     pub timestamp: Option<Timestamp>,
-    /// Frame of reference of the image.
+    /// Coordinate frame of the image.
     #[prost(string, tag = "7")]
     pub frame_id: String,
     /// Width, pixels.
@@ -59,7 +60,7 @@ pub struct CameraCalibration {
     /// Timestamp of the calibration.
     #[prost(message, optional, tag = "1")]
     pub timestamp: Option<Timestamp>,
-    /// Frame of reference of the camera.
+    /// Coordinate frame of the camera.
     #[prost(string, tag = "9")]
     pub frame_id: String,
     /// Image width, pixels.
@@ -144,22 +145,22 @@ pub struct Pose {
     pub orientation: Option<Quaternion>,
 }
 
-/// `foxglove.FrameTransform`.
+/// `foxglove.FrameTransform`: the pose of a child coordinate frame in its parent.
 #[derive(Clone, PartialEq, prost::Message)]
 pub struct FrameTransform {
     /// Timestamp of the transform.
     #[prost(message, optional, tag = "1")]
     pub timestamp: Option<Timestamp>,
-    /// Parent frame.
+    /// Parent coordinate frame.
     #[prost(string, tag = "2")]
     pub parent_frame_id: String,
-    /// Child frame.
+    /// Child coordinate frame.
     #[prost(string, tag = "3")]
     pub child_frame_id: String,
-    /// Translation of the child frame's origin in the parent frame.
+    /// Translation of the child coordinate frame's origin in the parent one.
     #[prost(message, optional, tag = "4")]
     pub translation: Option<Vector3>,
-    /// Rotation of the child frame in the parent frame.
+    /// Rotation of the child coordinate frame in the parent one.
     #[prost(message, optional, tag = "5")]
     pub rotation: Option<Quaternion>,
 }
@@ -226,13 +227,13 @@ pub struct SceneEntity {
     /// Timestamp of the entity.
     #[prost(message, optional, tag = "1")]
     pub timestamp: Option<Timestamp>,
-    /// Frame of reference.
+    /// Coordinate frame.
     #[prost(string, tag = "2")]
     pub frame_id: String,
     /// Entity id.
     #[prost(string, tag = "3")]
     pub id: String,
-    /// Whether the entity moves with its frame.
+    /// Whether the entity moves with its coordinate frame.
     #[prost(bool, tag = "5")]
     pub frame_locked: bool,
     /// Cubes.
@@ -253,12 +254,3 @@ pub struct SceneUpdate {
     #[prost(message, repeated, tag = "2")]
     pub entities: Vec<SceneEntity>,
 }
-
-/// `FileDescriptorSet` of `foxglove.RawImage`.
-pub const RAW_IMAGE_DESCRIPTOR: &[u8] = include_bytes!("schemas/RawImage.bin");
-/// `FileDescriptorSet` of `foxglove.CameraCalibration`.
-pub const CAMERA_CALIBRATION_DESCRIPTOR: &[u8] = include_bytes!("schemas/CameraCalibration.bin");
-/// `FileDescriptorSet` of `foxglove.FrameTransforms`.
-pub const FRAME_TRANSFORMS_DESCRIPTOR: &[u8] = include_bytes!("schemas/FrameTransforms.bin");
-/// `FileDescriptorSet` of `foxglove.SceneUpdate`.
-pub const SCENE_UPDATE_DESCRIPTOR: &[u8] = include_bytes!("schemas/SceneUpdate.bin");
