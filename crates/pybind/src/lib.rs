@@ -15,13 +15,13 @@ use pyo3::prelude::*;
 
 mod args;
 mod arrays;
-mod dataset;
 mod errors;
 mod fork_safe;
 mod json;
 mod load_order;
 mod math;
 mod py_batch_env;
+mod py_dataset;
 mod py_render;
 mod py_scene;
 
@@ -41,7 +41,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<py_scene::PyScene>()?;
     m.add_class::<py_render::PyRenderer>()?;
     m.add_class::<py_batch_env::PyBatchEnv>()?;
-    m.add_class::<dataset::PyDataset>()?;
+    m.add_class::<py_dataset::PyDataset>()?;
     m.add_function(wrap_pyfunction!(py_scene::generate_scene, m)?)?;
     m.add_function(wrap_pyfunction!(py_scene::generate_scenes_batch, m)?)?;
     m.add_function(wrap_pyfunction!(math::linear_sum_assignment, m)?)?;

@@ -232,7 +232,7 @@ impl PyBatchEnv {
         let frame_source: Box<dyn FrameSource> = if source.as_os_str() == "live" {
             Box::new(py.detach(|| LiveSource::new(backend)).py()?)
         } else {
-            crate::dataset::open_source(py, &source, &config)?
+            crate::py_dataset::open_source(py, &source, &config)?
         };
         let source_info = frame_source.describe();
         let env = BatchEnv::new(config.clone(), env_config.clone(), frame_source).py()?;

@@ -1,5 +1,9 @@
 //! Dataset directories written by `circumspect dump`: the `Dataset` class, and dump
 //! directories as `BatchEnv` sources.
+//!
+//! Argument conversion and GIL release only: reading is `circumspect-dataset`'s
+//! `DatasetReader`, the config and seed check `circumspect-episode`'s `DatasetSource`. Python
+//! cannot write dumps (that is `circumspect dump`).
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
