@@ -9,10 +9,9 @@
 use std::path::Path;
 use std::sync::Arc;
 
+use circumspect_dataset::{DatasetReader, MANIFEST_FILE};
 use circumspect_render::Frames;
 use circumspect_scene::{CameraRig, Scene, SceneConfig};
-
-use circumspect_dataset::{DatasetReader, MANIFEST_FILE};
 
 use crate::error::EpisodeError;
 use crate::frame_source::FrameSource;
