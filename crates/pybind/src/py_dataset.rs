@@ -1,10 +1,15 @@
 //! Dataset directories written by `circumspect dump`: the `Dataset` class, and dump
 //! directories as `BatchEnv` sources.
+//!
+//! Argument conversion and GIL release only: reading is `circumspect-dataset`'s
+//! `DatasetReader`, the config and seed check `circumspect-episode`'s `DatasetSource`. Python
+//! cannot write dumps (that is `circumspect dump`).
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use circumspect_episode::{DatasetReader, DatasetSource, FrameSource};
+use circumspect_dataset::{DatasetError, DatasetReader};
+use circumspect_episode::{DatasetSource, FrameSource};
 use circumspect_scene::SceneConfig;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -38,7 +43,7 @@ impl PyDataset {
     fn with_reader<T: Send>(
         &self,
         py: Python<'_>,
-        f: impl FnOnce(&mut DatasetReader) -> Result<T, circumspect_episode::EpisodeError> + Send,
+        f: impl FnOnce(&mut DatasetReader) -> Result<T, DatasetError> + Send,
     ) -> PyResult<T> {
         py.detach(|| match self.inner.lock() {
             Ok(mut reader) => Ok(f(&mut reader)),
