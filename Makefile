@@ -74,11 +74,17 @@ train-pkg: .stamps/train
 	$(PIP) install -q --no-deps -e python/train
 	@touch $@
 
-# The `circumspect` CLI (release), which the dataset, bad-input and kill/resume tests run.
+# The `circumspect` CLI (release), which the dataset, bad-input and kill/resume tests and
+# the demo run. It comes from the same cargo invocation as the Rust tests (`cargo test
+# --no-run` builds the binary for the integration tests, into target/release/), so tests
+# and CLI share one compilation of the crate graph: `cargo build --bin` would resolve other
+# features (no dev-dependencies) and compile much of it again.
+RUST_TESTS := $(CARGO) test --release --workspace --exclude circumspect-pybind
 cli: .stamps/cli
 .stamps/cli: .stamps/sysdeps $(RUST_SOURCES)
 	@mkdir -p .stamps
-	$(CARGO) build --release --bin circumspect
+	$(RUST_TESTS) --no-run
+	@test -x target/release/circumspect
 	@touch $@
 
 # --- tests ------------------------------------------------------------------------------
@@ -87,7 +93,7 @@ test: sysdeps venv
 	$(MAKE) py-test
 
 rust-test: sysdeps
-	$(CARGO) test --release --workspace --exclude circumspect-pybind
+	$(RUST_TESTS)
 
 py-test: .stamps/train .stamps/cli
 	$(PY) -m pytest -q tests/python
@@ -103,8 +109,7 @@ lint: venv
 
 # --- the experiment ---------------------------------------------------------------------
 demo: sysdeps venv
-	$(MAKE) .stamps/train
-	$(CARGO) build --release --bin circumspect
+	$(MAKE) .stamps/train .stamps/cli
 	./target/release/circumspect info
 	./target/release/circumspect render --setup occluder --seed 0 --index 0 --out $(RESULTS)/contact-sheets/occluder
 	./target/release/circumspect render --setup plain --seed 0 --index 0 --out $(RESULTS)/contact-sheets/plain

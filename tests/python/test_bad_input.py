@@ -159,6 +159,13 @@ def test_renderer_bad_input(renderer: cs.Renderer, scene: cs.Scene) -> None:
         renderer.render(scene, poses=singular)
     with pytest.raises(TypeError):
         renderer.render("scene")  # type: ignore[arg-type]
+    # The depth noise is seeded per rig view: a free pose has none, and is refused rather than
+    # rendered exact; without noise in the config the flag changes nothing.
+    noisy = cs.generate_scene(cs.SceneConfig(resolution=32, depth_noise=True), 0, 0)
+    with pytest.raises(cs.InvalidInputError, match="depth_noise=True` needs `views`"):
+        renderer.render(noisy, poses=np.eye(4, dtype=np.float32)[None], depth_noise=True)
+    exact = renderer.render(scene, poses=np.asarray(scene.camera_poses())[:1], depth_noise=True)
+    assert np.array_equal(exact["depth"], renderer.render(scene, views=[0])["depth"])
 
 
 def test_batch_env_bad_construction() -> None:

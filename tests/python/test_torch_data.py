@@ -204,10 +204,6 @@ def test_live_generation_equals_a_dump_with_depth_noise(tmp_path: Path) -> None:
         assert noisy["depth"].numpy().tobytes() == dumped_frame["depth"].numpy().tobytes(), key(noisy)
         assert noisy["rgb"].numpy().tobytes() == clean["rgb"].numpy().tobytes()
     assert any(not torch.equal(n["depth"], c["depth"]) for n, c in zip(live, exact, strict=True))
-    # The noise is seeded per rig view: a free pose has none, and is refused rather than left exact.
-    scene = cs.generate_scene(config, seed=SEED, index=0)
-    with pytest.raises(cs.InvalidInputError, match="depth_noise=True` needs `views`"):
-        cs.Renderer().render(scene, poses=np.eye(4, dtype=np.float32), depth_noise=True)
 
 
 def test_the_sharding_rule_is_the_documented_one() -> None:
