@@ -28,7 +28,7 @@ pub(crate) fn view_outside_rig(view: usize, rig: &CameraRig) -> EpisodeError {
 /// `frames`, whose view `k` shows `views[k] = (scene, view index)`: view `k` is seeded with
 /// [`DepthNoise::view_seed`]`(scene.seed, scene.index, view)`, so its bytes depend neither on
 /// the batch it was rendered in nor on its place there. Without noise nothing changes.
-/// Views are processed in parallel.
+/// Views are processed in parallel on rayon's pool.
 ///
 /// # Errors
 /// `InvalidArgument` when `frames` does not hold `views.len()` views; `Scene` for invalid
@@ -37,6 +37,29 @@ pub fn add_depth_noise(
     rig: &CameraRig,
     views: &[(&Scene, usize)],
     frames: &mut Frames,
+) -> Result<(), EpisodeError> {
+    apply_depth_noise(rig, views, frames, true)
+}
+
+/// [`add_depth_noise`] on the calling thread alone, with the same bytes. For callers that
+/// may run in a process forked from one whose rayon pool was running (a Python `DataLoader`
+/// worker): the child inherits the pool but not its threads, and work sent there never runs.
+///
+/// # Errors
+/// As [`add_depth_noise`].
+pub fn add_depth_noise_on_this_thread(
+    rig: &CameraRig,
+    views: &[(&Scene, usize)],
+    frames: &mut Frames,
+) -> Result<(), EpisodeError> {
+    apply_depth_noise(rig, views, frames, false)
+}
+
+fn apply_depth_noise(
+    rig: &CameraRig,
+    views: &[(&Scene, usize)],
+    frames: &mut Frames,
+    parallel: bool,
 ) -> Result<(), EpisodeError> {
     let Some(noise) = &rig.depth_noise else {
         return Ok(());
@@ -56,14 +79,23 @@ pub fn add_depth_noise(
     if pixels == 0 {
         return Ok(());
     }
-    frames
-        .depth_m
-        .par_chunks_mut(pixels)
-        .zip(views.par_iter())
-        .try_for_each(|(depth_m, &(scene, view))| {
-            let seed = DepthNoise::view_seed(scene.seed, scene.index, view);
-            noise.apply(depth_m, width, height, seed)
-        })?;
+    let apply = |(depth_m, &(scene, view)): (&mut [f32], &(&Scene, usize))| {
+        let seed = DepthNoise::view_seed(scene.seed, scene.index, view);
+        noise.apply(depth_m, width, height, seed)
+    };
+    if parallel {
+        frames
+            .depth_m
+            .par_chunks_mut(pixels)
+            .zip(views.par_iter())
+            .try_for_each(apply)?;
+    } else {
+        frames
+            .depth_m
+            .chunks_mut(pixels)
+            .zip(views.iter())
+            .try_for_each(apply)?;
+    }
     Ok(())
 }
 

@@ -20,7 +20,7 @@ pub use circumspect_assignment::{
 pub use circumspect_dataset::{DatasetError, DatasetReader};
 pub use dataset_source::DatasetSource;
 pub use error::EpisodeError;
-pub use frame_source::{add_depth_noise, FrameSource, LiveSource};
+pub use frame_source::{add_depth_noise, add_depth_noise_on_this_thread, FrameSource, LiveSource};
 pub use queries::Queries;
 pub use returns::{mc_returns, rewards};
 pub use step_labels::StepLabels;

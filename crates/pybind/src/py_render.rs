@@ -6,7 +6,7 @@ use std::sync::Mutex;
 use circumspect_render::{Backend, Frames, RenderRequest, Renderer};
 
 use crate::fork_safe::ForkSafe;
-use circumspect_episode::add_depth_noise;
+use circumspect_episode::add_depth_noise_on_this_thread;
 use circumspect_scene::{CameraRig, Mat4, Scene};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -70,8 +70,8 @@ impl PyRenderer {
     /// (camera z, 0 = no hit), "mask": uint8 [N,H,W] (0 sky, id+1 objects, 254 occluder,
     /// 255 ground)}`; the arrays are handed over without copies. The depth is exact unless
     /// `depth_noise=True`, which adds the config's `depth_noise` sensor exactly as
-    /// `BatchEnv` and `dump` do (seeded per scene and rig view, so only with `views`).
-    /// Releases the GIL.
+    /// `BatchEnv` and `dump` do (seeded per scene and rig view, so only with `views`), on
+    /// the calling thread (safe in a forked `DataLoader` worker). Releases the GIL.
     #[pyo3(signature = (scene, views = None, poses = None, depth_noise = false))]
     fn render<'py>(
         &self,
@@ -173,7 +173,7 @@ impl PyRenderer {
                 .iter()
                 .map(|&v| (scene.scene.as_ref(), v))
                 .collect();
-            py.detach(|| add_depth_noise(&rig, &pairs, &mut frames))
+            py.detach(|| add_depth_noise_on_this_thread(&rig, &pairs, &mut frames))
                 .py()?;
         }
         frames_dict(py, frames)
