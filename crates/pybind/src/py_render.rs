@@ -118,16 +118,12 @@ impl PyRenderer {
             (views, None) => {
                 let views: Vec<i64> =
                     views.unwrap_or_else(|| (0..rig.views.len() as i64).collect());
-                views
+                view_indices = views
                     .iter()
                     .map(|&v| {
                         usize::try_from(v)
                             .ok()
-                            .and_then(|v| rig.views.get(v).map(|p| (v, p)))
-                            .map(|(v, p)| {
-                                view_indices.push(v);
-                                p.world_from_camera
-                            })
+                            .filter(|&v| v < rig.views.len())
                             .ok_or_else(|| {
                                 error(
                                     Kind::Input,
@@ -138,7 +134,11 @@ impl PyRenderer {
                                 )
                             })
                     })
-                    .collect::<PyResult<_>>()?
+                    .collect::<PyResult<_>>()?;
+                view_indices
+                    .iter()
+                    .map(|&v| rig.views[v].world_from_camera)
+                    .collect()
             }
         };
         if world_from_camera.is_empty() {

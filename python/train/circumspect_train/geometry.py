@@ -141,7 +141,8 @@ class Rig:
         v = k[1, 1] * camera[:, 1] / np.maximum(z, 1e-9) + k[1, 2]
         in_view = (z > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height) & in_area[None]
         # The line of sight from each camera to each cell's centre on the ground, sampled: the
-        # cell each sample lies in (-1 outside the grid, or in the target cell itself) and its height.
+        # cell each sample lies in (the padding cell G outside the grid or in the target cell
+        # itself) and its height.
         t = (np.arange(COVERAGE_RAY_SAMPLES) + 0.5) / COVERAGE_RAY_SAMPLES
         eye = world_from_camera[:, :3, 3]  # [V, 3]
         target = ground[:3].T  # [G, 3]
@@ -157,6 +158,7 @@ class Rig:
         self.coverage_reach_m = reach
         self.coverage_cell_m = size
         self.area_cells = torch.as_tensor(in_area, **f32)  # [G]
+        self.area_cell_count = int(in_area.sum())
         self.cells_in_view = torch.as_tensor(in_view, **f32)  # [V, G]
         self.sight_cells = torch.as_tensor(flat, dtype=torch.int64, device=self.device)  # [V, G, K]
         self.sight_height = torch.as_tensor(along[..., 2], **f32)  # [V, G, K]
@@ -165,9 +167,7 @@ class Rig:
     def seen_cells(self, depth_m: torch.Tensor, views: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Depth [B, H, W] (0 = no hit) seen from ``views`` [B] → ([B, G] 1 for each area cell
         that a pixel's surface point falls in, [B, G] the highest such point per cell)."""
-        in_camera = (self.rays[None] * depth_m[:, None]).flatten(2)  # [B, 3, HW]
-        transform = self.world_from_camera[views]
-        world = torch.einsum("bij,bjn->bin", transform[:, :3, :3], in_camera) + transform[:, :3, 3, None]
+        world = self._surface_points(depth_m, self.world_from_camera[views]).flatten(2)  # [B, 3, HW]
         cell = ((world[:, :2] + self.coverage_reach_m) / self.coverage_cell_m).floor().long()  # [B, 2, HW]
         inside = (depth_m.flatten(1) > 0) & (cell >= 0).all(dim=1) & (cell < COVERAGE_GRID).all(dim=1)
         index = (cell[:, 0] * COVERAGE_GRID + cell[:, 1]).clamp(0, COVERAGE_GRID**2 - 1)
@@ -188,22 +188,25 @@ class Rig:
         """[B, N] views (``views`` [B, N]) → the share of the area's cells each would show for
         the first time: unseen, in its field of view, and with no known surface (the height
         map) above its line of sight."""
-        batch, n = views.shape
         cells = self.sight_cells[views]  # [B, N, G, K]; index G is a padding cell
         padded = torch.cat([visited.height, torch.full_like(visited.height[:, :1], -1.0)], dim=1)
         heights = padded.gather(1, cells.flatten(1)).view(cells.shape)
         blocked = (heights >= self.sight_height[views]).any(dim=3)  # [B, N, G]
         shown = self.cells_in_view[views] * (~blocked).float() * (1.0 - visited.seen)[:, None]
-        return shown.sum(dim=2) / self.area_cells.sum()
+        return shown.sum(dim=2) / self.area_cell_count
 
     def point_map(self, depth_m: torch.Tensor, views: torch.Tensor) -> torch.Tensor:
         """Depth [B, H, W] (0 = no hit) seen from ``views`` [B] → [B, 3, H, W] surface points
         in each view's camera-base frame, metres; 0 where nothing was hit."""
-        in_camera = self.rays[None] * depth_m[:, None]
-        transform = self.base_from_camera[views]  # [B, 4, 4]
-        points = torch.einsum("bij,bjhw->bihw", transform[:, :3, :3], in_camera)
-        points = points + transform[:, :3, 3, None, None]
+        points = self._surface_points(depth_m, self.base_from_camera[views])
         return points * (depth_m[:, None] > 0)
+
+    def _surface_points(self, depth_m: torch.Tensor, transform: torch.Tensor) -> torch.Tensor:
+        """Depth [B, H, W] → [B, 3, H, W] each pixel's surface point moved by ``transform``
+        [B, 4, 4] (a ``*_from_camera``), metres; pixels with no hit land on the camera centre."""
+        in_camera = self.rays[None] * depth_m[:, None]
+        points = torch.einsum("bij,bjhw->bihw", transform[:, :3, :3], in_camera)
+        return points + transform[:, :3, 3, None, None]
 
     def motion(self, previous_views: torch.Tensor, views: torch.Tensor) -> Motion:
         """The camera-base transform of each env's move from ``previous_views`` to ``views``."""
@@ -223,7 +226,7 @@ class Rig:
         next_visits = counts[:, None, :].expand(-1, actions, -1).gather(2, self.relative[next_views])
         transform = self.new_from_old[next_views, views[:, None].expand(-1, actions)]
         if self.coverage:
-            unseen = (self.cells_in_view[views] * (1.0 - visited.seen)).sum(dim=1) / self.area_cells.sum()
+            unseen = (self.cells_in_view[views] * (1.0 - visited.seen)).sum(dim=1) / self.area_cell_count
             next_unseen = self.revealed(visited, next_views)
         else:
             unseen, next_unseen = counts.new_zeros(batch), counts.new_zeros(batch, actions)

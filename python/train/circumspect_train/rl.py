@@ -77,6 +77,8 @@ class QReplay:
             raise ValueError(f"a Q replay keeps at least 1 update, got {updates}")
         self.updates = updates
         self.parts: list[tuple[QInputs, torch.Tensor]] = []
+        self._all: tuple[QInputs, torch.Tensor] | None = None
+        """Every kept state as one batch, made once per change of ``parts``."""
 
     def __len__(self) -> int:
         return sum(len(targets) for _, targets in self.parts)
@@ -86,14 +88,15 @@ class QReplay:
         if inputs.s.shape[0] != targets.shape[0]:
             raise ValueError(f"{inputs.s.shape[0]} states but {targets.shape[0]} target rows")
         cpu = QInputs(*(x.detach().cpu() for x in inputs))
-        self.parts = [*self.parts, (cpu, targets.detach().cpu())][-self.updates :]
+        self._keep([*self.parts, (cpu, targets.detach().cpu())])
 
     def sample(self, size: int, generator: torch.Generator, device: torch.device) -> tuple[QInputs, torch.Tensor]:
         """``size`` states drawn without replacement (all of them when fewer are kept)."""
         if not self.parts:
             raise ValueError("the Q replay is empty")
-        inputs = cat_q_inputs([p[0] for p in self.parts])
-        targets = torch.cat([p[1] for p in self.parts])
+        if self._all is None:
+            self._all = cat_q_inputs([p[0] for p in self.parts]), torch.cat([p[1] for p in self.parts])
+        inputs, targets = self._all
         rows = torch.randperm(len(targets), generator=generator)[:size]
         return QInputs(*(x[rows].to(device) for x in inputs)), targets[rows].to(device)
 
@@ -103,6 +106,8 @@ class QReplay:
 
     def load(self, state: list[tuple[tuple[torch.Tensor, ...], torch.Tensor]]) -> None:
         """Restore what :meth:`state` returned."""
-        self.parts = [(QInputs(*(x.cpu() for x in inputs)), targets.cpu()) for inputs, targets in state][
-            -self.updates :
-        ]
+        self._keep([(QInputs(*(x.cpu() for x in inputs)), targets.cpu()) for inputs, targets in state])
+
+    def _keep(self, parts: list[tuple[QInputs, torch.Tensor]]) -> None:
+        self.parts = parts[-self.updates :]
+        self._all = None
