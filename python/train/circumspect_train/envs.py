@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -35,7 +36,7 @@ os.environ.setdefault("CIRCUMSPECT_RENDER_LANES", "1")
 import circumspect as cs
 from circumspect_train import streams
 from circumspect_train.geometry import Rig, Visits
-from circumspect_train.model import FrameInput, ModelConfig, ModelState, SceneModel, cat_frames
+from circumspect_train.model import FrameInput, HeadOutputs, ModelConfig, ModelState, SceneModel, cat_frames
 
 
 @dataclass
@@ -184,6 +185,43 @@ def frame_input(
     return FrameInput(image, rig.point_map(depth, views), motion, lookahead)
 
 
+class Peek(NamedTuple):
+    """Every action's next frame of a batch, as :func:`peek` shows it: A·B rows, action-major
+    (row a·B + b is env b after action a)."""
+
+    heads: HeadOutputs
+    """The model's answers on each action's next frame, from the current state."""
+    labels: streams.FrameLabels
+    """Their labels."""
+    observations: list[tuple[dict[str, np.ndarray], dict[str, np.ndarray]]]
+    """Each action's (observation, labels) from ``env.peek``."""
+
+
+@torch.no_grad()
+def peek(
+    model: SceneModel,
+    env: cs.BatchEnv,
+    state: ModelState,
+    previous_views: torch.Tensor | None,
+    visited: Visits | None,
+    rig: Rig | None,
+    device: torch.device,
+) -> Peek:
+    """What every action would show next, and the model's answers there, with no gradient:
+    ``env.peek`` shows each action's next view (the env does not move), and the model answers
+    on it from its current ``state``. All actions go through one forward pass of A·B rows, so
+    batchnorm normalises over every action's next frame together, the same for all of them."""
+    config = model.config
+    peeks = [env.peek(np.full(env.num_envs, a, dtype=np.int64)) for a in range(env.n_actions)]
+    frames = [
+        frame_input(obs, labels, previous_views, rig, config.depth_scale_m, device, visit(visited, labels, rig, obs))
+        for obs, labels in peeks
+    ]
+    out, _ = model.step(cat_frames(frames), state.repeat(env.n_actions))
+    lab = streams.cat_labels([streams.frame_labels(labels, config.resolution, device) for _, labels in peeks])
+    return Peek(model.heads(out.embedding, lab.queries, out.pairs), lab, peeks)
+
+
 def peek_next_delta(
     model: SceneModel,
     env: cs.BatchEnv,
@@ -194,21 +232,7 @@ def peek_next_delta(
     device: torch.device,
     screen_uv_visible_only: bool = False,
 ) -> torch.Tensor:
-    """δ of the next frame under every action, [A, B], with no gradient: ``env.peek`` shows
-    each action's next view (the env does not move), and the model answers on it from its
-    current ``state``. All actions go through one forward pass of A·B rows (action-major), so
-    batchnorm normalises over every action's next frame together, the same for all of them."""
-    config = model.config
-    peeks = [env.peek(np.full(env.num_envs, a, dtype=np.int64)) for a in range(env.n_actions)]
-    with torch.no_grad():
-        frames = [
-            frame_input(
-                obs, labels, previous_views, rig, config.depth_scale_m, device, visit(visited, labels, rig, obs)
-            )
-            for obs, labels in peeks
-        ]
-        out, _ = model.step(cat_frames(frames), state.repeat(env.n_actions))
-        lab = streams.cat_labels([streams.frame_labels(labels, config.resolution, device) for _, labels in peeks])
-        heads = model.heads(out.embedding, lab.queries, out.pairs)
-        next_delta = streams.delta(streams.stream_losses(heads, lab, screen_uv_visible_only))
+    """δ of the next frame under every action, [A, B], with no gradient (:func:`peek`)."""
+    seen = peek(model, env, state, previous_views, visited, rig, device)
+    next_delta = streams.delta(streams.stream_losses(seen.heads, seen.labels, screen_uv_visible_only))
     return next_delta.view(env.n_actions, env.num_envs)

@@ -377,31 +377,54 @@ def evaluate(args: EvalArgs) -> dict[str, Any]:
         return _evaluate(args)
 
 
+def load_trained(path: Path, device: torch.device) -> tuple[SceneModel, dict[str, Any]]:
+    """The model of a ``circumspect-train`` checkpoint, on ``device``, and the checkpoint."""
+    payload = checkpoint.load(path, map_location=device)
+    model = SceneModel(checkpoint.model_config_of(payload)).to(device)
+    checkpoint.load_model_state(model, payload, path)
+    return model, payload
+
+
+def trained_env(
+    model: SceneModel,
+    payload: dict[str, Any],
+    setup: str,
+    num_envs: int,
+    seed: int,
+    split: str,
+    source: str = "live",
+    backend: str | None = None,
+    view_cache: int = cs.DEFAULT_VIEW_CACHE,
+) -> cs.BatchEnv:
+    """An env of the episodes a checkpoint was trained on (frames, resolution, object counts)
+    over the ``split`` scenes of ``setup`` from ``seed``."""
+    train_args: dict[str, Any] = payload["state"]["args"]
+    return make_env(
+        setup=setup,
+        num_envs=num_envs,
+        steps=train_args["steps"],
+        resolution=model.config.resolution[0],
+        min_objects=train_args["min_objects"],
+        max_objects=model.config.max_objects,
+        seed=seed,
+        split=split,
+        source=source,
+        backend=backend,
+        view_cache=view_cache,
+    )
+
+
 def _evaluate(args: EvalArgs) -> dict[str, Any]:
     """:func:`evaluate` once ``args.out`` is this process's to write."""
     torch.set_num_threads(args.threads)
     device = pick_device(args.device)
     ckpt_path = Path(args.checkpoint)
-    payload = checkpoint.load(ckpt_path, map_location=device)
-    config = checkpoint.model_config_of(payload)
-    model = SceneModel(config).to(device)
-    checkpoint.load_model_state(model, payload, ckpt_path)
-    train_args: dict[str, Any] = payload["state"]["args"]
-    setup = args.setup or train_args["setup"]
+    model, payload = load_trained(ckpt_path, device)
+    setup = args.setup or payload["state"]["args"]["setup"]
     num_envs = max(2, min(args.num_envs, args.episodes))
     rounds = -(-args.episodes // num_envs)
-    env = make_env(
-        setup=setup,
-        num_envs=num_envs,
-        steps=train_args["steps"],
-        resolution=config.resolution[0],
-        min_objects=train_args["min_objects"],
-        max_objects=config.max_objects,
-        seed=args.seed,
-        split=args.split,
-        source=args.source,
-        backend=args.backend,
-        view_cache=args.view_cache,
+    env = trained_env(
+        model, payload, setup, num_envs, args.seed, args.split, args.source, args.backend, args.view_cache
     )
     clusters = np.repeat(np.arange(rounds), num_envs)
     results: dict[str, Any] = {

@@ -1,0 +1,156 @@
+"""The Q probe (``circumspect-q-probe``): fitting, scoring, and a run on a tiny checkpoint."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+TRAIN_SRC = ROOT / "python" / "train"
+if str(TRAIN_SRC) not in sys.path:
+    sys.path.insert(0, str(TRAIN_SRC))
+
+torch = pytest.importorskip("torch")
+
+from circumspect_train import probe  # noqa: E402
+from circumspect_train.model import MEMORY_FEATURES, NUM_PAIRS, QHead, QInputs, model_config  # noqa: E402
+
+ACTIONS, VIEWS = 7, 36
+
+
+def synthetic_inputs(n: int, seed: int) -> QInputs:
+    g = torch.Generator().manual_seed(seed)
+    rotation = torch.eye(3).expand(n, ACTIONS, 3, 3).clone()
+    return QInputs(
+        s=torch.randn(n, 16, generator=g),
+        features=torch.randn(n, NUM_PAIRS, MEMORY_FEATURES, generator=g),
+        position=torch.randn(n, NUM_PAIRS, 3, generator=g),
+        visits=torch.randint(0, 3, (n, VIEWS), generator=g).float(),
+        next_visits=torch.randint(0, 3, (n, ACTIONS, VIEWS), generator=g).float(),
+        rotation=rotation,
+        translation=torch.randn(n, ACTIONS, 3, generator=g),
+        unseen=torch.rand(n, generator=g),
+        next_unseen=torch.rand(n, ACTIONS, generator=g),
+    )
+
+
+def tiny_head() -> QHead:
+    config = model_config(
+        "small", resolution=(32, 32), n_actions=ACTIONS, cnn_channels=(4, 4, 8, 8, 8), lstm_hidden=16, fc_width=16,
+        embedding=16, head_hidden=16, dense_channels=8, dense_hidden=8,
+    )  # fmt: skip
+    torch.manual_seed(0)
+    return QHead(config, total_views=VIEWS)
+
+
+def states_with(inputs: QInputs, target: torch.Tensor) -> probe.ProbeStates:
+    return probe.ProbeStates(inputs, {name: target for name in probe.TARGETS}, torch.ones(len(target)))
+
+
+def test_a_fitted_head_learns_a_target_that_its_inputs_determine() -> None:
+    """Fitted on advantages that are a function of what it reads (how often each action's
+    own view was seen), a fresh head ranks unseen states' actions by them; unfitted, it does not."""
+
+    def target(x: QInputs) -> torch.Tensor:
+        return probe.centred(-x.next_visits[:, :, 0])
+
+    train, held_out = synthetic_inputs(2048, 1), synthetic_inputs(512, 2)
+    held = states_with(held_out, target(held_out))
+    head = probe.fresh_copy(tiny_head())
+    with torch.no_grad():
+        before = probe.score(probe.centred(head.score(held_out)), held)["correlation"]["delta"]
+    probe.fit_head(head, states_with(train, target(train)), "delta", steps=600, batch=256, lr=3e-3, seed=0)
+    with torch.no_grad():
+        after = probe.score(probe.centred(head.score(held_out)), held)
+    assert abs(before) < 0.3
+    assert after["correlation"]["delta"] > 0.9
+    # its first choice is an action whose view was seen least: the best advantage of the state
+    best = held.targets["delta"].max(dim=1).values.mean()
+    assert after["first_choice_advantage"]["delta"] == pytest.approx(float(best), abs=0.05)
+
+
+def test_fresh_copy_reinitialises_every_layer_and_leaves_the_original() -> None:
+    head = tiny_head()
+    original = {k: v.clone() for k, v in head.state_dict().items()}
+    new = probe.fresh_copy(head)
+    assert all(torch.equal(v, original[k]) for k, v in head.state_dict().items())
+    weights = [k for k in original if k.endswith("weight")]
+    assert weights and all(not torch.equal(new.state_dict()[k], original[k]) for k in weights)
+
+
+def test_score_is_a_hand_computation() -> None:
+    """Two states, three actions: correlation and the target advantage of the first choice."""
+    target = probe.centred(torch.tensor([[1.0, 0.0, 2.0], [0.0, 3.0, 0.0]]))  # rows: [0,-1,1], [-1,2,-1]
+    states = probe.ProbeStates(
+        synthetic_inputs(2, 0), {"delta": target, "enumerate": -target, "success": target}, torch.tensor([1, 2])
+    )
+    ranking = torch.tensor([[0.0, 1.0, 0.0], [0.0, 5.0, 1.0]])  # first choices: action 1, action 1
+    got = probe.score(ranking, states)
+    assert got["first_choice_advantage"]["delta"] == pytest.approx((-1.0 + 2.0) / 2)
+    assert got["first_choice_advantage"]["enumerate"] == pytest.approx((1.0 - 2.0) / 2)
+    a, t = ranking.flatten() - ranking.mean(), target.flatten() - target.mean()
+    assert got["correlation"]["delta"] == pytest.approx(float(a @ t / (a.norm() * t.norm())), abs=1e-6)
+    assert got["correlation"]["enumerate"] == pytest.approx(-got["correlation"]["delta"], abs=1e-6)
+    # frame 1: [0, 1, 0] against [0, -1, 1]; frame 2: [0, 5, 1] against [-1, 2, -1]
+    assert got["correlation_per_frame"]["delta"] == [
+        pytest.approx(-(3**0.5) / 2, abs=1e-6),
+        pytest.approx(float(np.corrcoef([0.0, 5.0, 1.0], [-1.0, 2.0, -1.0])[0, 1]), abs=1e-6),
+    ]
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    runs = tmp_path_factory.mktemp("runs")
+    tiny = ["--cnn-channels", "4", "4", "8", "8", "8", "--lstm-hidden", "16", "--fc-width", "16",
+            "--embedding", "16", "--head-hidden", "16"]  # fmt: skip
+    common = ["--resolution", "32", "--num-envs", "2", "--steps", "4", "--threads", "1", "--no-progress"]
+    env = os.environ | {"PYTHONPATH": str(TRAIN_SRC), "OMP_NUM_THREADS": "1"}
+    subprocess.run(
+        [sys.executable, "-m", "circumspect_train.train", "--runs-dir", str(runs), "--run-name", "t", "--updates", "2",
+         *common, *tiny], env=env, check=True, capture_output=True, cwd=ROOT,
+    )  # fmt: skip
+    return runs / "t" / "checkpoint.pt"
+
+
+def test_probe_run_writes_its_scores_of_peeked_states(tiny_checkpoint: Path, tmp_path: Path) -> None:
+    """On a tiny checkpoint: the states of both splits, every action's advantages centred per
+    state, each oracle ranking its own target perfectly and the S-oracle's first choice the
+    best S of every ranking's."""
+    out = tmp_path / "probe"
+    result = probe.probe(
+        probe.ProbeArgs(checkpoint=str(tiny_checkpoint), out=str(out), num_envs=2, threads=1, train_episodes=4,
+                        val_episodes=2, frames=2, fit_steps=3, progress=False)
+    )  # fmt: skip
+    assert json.loads((out / "probe.json").read_text()) == result
+    assert result["states"] == {"train": 4 * 2, "val": 2 * 2}
+    assert set(result["heads"]) == {"checkpoint", "fit_delta", "fit_enumerate", "fit_success"}
+    assert list(result["static"]) == [f"static{m:+d}" for m in (-5, -2, -1, 0, 1, 2, 5)]
+    rankings = [*result["heads"].values(), *result["oracles"].values(), *result["static"].values()]
+    for ranking in rankings:
+        assert all(-1.0 - 1e-9 <= c <= 1.0 + 1e-9 for c in ranking["correlation"].values())
+        assert len(ranking["correlation_per_frame"]["delta"]) == 2
+    assert result["oracles"]["delta"]["correlation"]["delta"] == pytest.approx(1.0)
+    best_s = result["oracles"]["success"]["first_choice_advantage"]["success"]
+    assert all(r["first_choice_advantage"]["success"] <= best_s + 1e-9 for r in rankings)
+
+
+def test_collected_advantages_are_centred_and_s_is_a_success_rate_difference(tiny_checkpoint: Path) -> None:
+    from circumspect_train.evaluate import load_trained, trained_env
+
+    model, payload = load_trained(tiny_checkpoint, torch.device("cpu"))
+    env = trained_env(model, payload, "plain", 2, 0, "val")
+    states = probe.collect(model, env, rounds=2, frames=3, explore=1.0, seed=0)
+    assert states.frame.tolist() == [1, 1, 2, 2, 3, 3] * 2
+    for name, t in states.targets.items():
+        assert t.shape == (12, env.n_actions), name
+        torch.testing.assert_close(t.sum(dim=1), torch.zeros(12), atol=1e-4, rtol=0)
+    s = states.targets["success"]
+    assert float(s.max() - s.min()) <= 1.0  # S is a share in [0, 1]
+    with pytest.raises(ValueError, match="frames"):
+        probe.collect(model, env, rounds=1, frames=env.steps, explore=0.0, seed=0)
