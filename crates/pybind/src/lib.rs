@@ -20,6 +20,7 @@ mod fork_safe;
 mod json;
 mod load_order;
 mod math;
+mod process_pool;
 mod py_batch_env;
 mod py_dataset;
 mod py_render;
@@ -28,6 +29,7 @@ mod py_scene;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     circumspect_render::set_before_gl_init(load_order::before_gl_init);
+    process_pool::mark_loading_process();
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("SHAPES", Shape::ALL.map(Shape::name).to_vec())?;
     m.add("COLOURS", Colour::ALL.map(Colour::name).to_vec())?;

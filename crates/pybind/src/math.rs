@@ -10,6 +10,7 @@ use pyo3::types::PyTuple;
 
 use crate::arrays::{as_array, shape_of, slice_of, to_numpy};
 use crate::errors::{error, IntoPyErr, Kind};
+use crate::process_pool::in_process_pool;
 
 /// Solve the linear sum assignment problem (minimum cost), like
 /// `scipy.optimize.linear_sum_assignment`.
@@ -56,15 +57,17 @@ fn solve_assignment<'py, T: numpy::Element + CostScalar>(
     let data = slice_of(&array, "costs")?;
     let solved = py
         .detach(|| {
-            linear_sum_assignment_batch_with(
-                data,
-                batch,
-                rows,
-                cols,
-                Objective::Minimize,
-                Parallelism::Auto,
-            )
-        })
+            in_process_pool(|| {
+                linear_sum_assignment_batch_with(
+                    data,
+                    batch,
+                    rows,
+                    cols,
+                    Objective::Minimize,
+                    Parallelism::Auto,
+                )
+            })
+        })?
         .py()?;
     let k = solved.pairs_per_matrix();
     let (r, c) = solved.into_parts();
@@ -189,7 +192,9 @@ pub fn success_rate_batch<'py>(
         .iter()
         .map(|o| guesses(o, "truths[b]"))
         .collect::<PyResult<Vec<_>>>()?;
-    let rates = py.detach(|| rust_success_rate_batch(&p, &g, tau)).py()?;
+    let rates = py
+        .detach(|| in_process_pool(|| rust_success_rate_batch(&p, &g, tau)))?
+        .py()?;
     let n = rates.len();
     to_numpy(py, rates, &[n])
 }

@@ -17,6 +17,7 @@ use crate::py_render::{backend_of, frames_dict};
 use crate::py_scene::{PyScene, PySceneConfig};
 
 use crate::fork_safe::ForkSafe;
+use crate::process_pool::in_process_pool;
 
 type DynEnv = BatchEnv<Box<dyn FrameSource>>;
 
@@ -188,12 +189,14 @@ impl PyBatchEnv {
         f: impl FnOnce(&mut DynEnv) -> T + Send,
     ) -> PyResult<T> {
         let result = py.detach(|| {
-            let start = Instant::now();
-            let out = self.inner.lock().ok().map(|mut env| f(&mut env));
-            self.core_seconds
-                .store(start.elapsed().as_secs_f64().to_bits(), Ordering::Relaxed);
-            out
-        });
+            in_process_pool(|| {
+                let start = Instant::now();
+                let out = self.inner.lock().ok().map(|mut env| f(&mut env));
+                self.core_seconds
+                    .store(start.elapsed().as_secs_f64().to_bits(), Ordering::Relaxed);
+                out
+            })
+        })?;
         result.ok_or_else(poisoned)
     }
 }

@@ -13,6 +13,7 @@ use pyo3::types::{PyDict, PyList};
 use crate::arrays::to_numpy;
 use crate::errors::{error, IntoPyErr, Kind};
 use crate::json::{from_py, to_py};
+use crate::process_pool::in_process_pool;
 
 /// Configuration of the scene generator and camera rig: `SceneConfig(**fields)`.
 ///
@@ -358,7 +359,9 @@ pub fn generate_scenes_batch<'py>(
     #[pyo3(from_py_with = crate::args::indices)] indices: Vec<u64>,
 ) -> PyResult<Bound<'py, PyList>> {
     let inner = config.inner.clone();
-    let scenes = py.detach(|| generate_scenes(&inner, seed, &indices)).py()?;
+    let scenes = py
+        .detach(|| in_process_pool(|| generate_scenes(&inner, seed, &indices)))?
+        .py()?;
     let items = scenes
         .into_iter()
         .map(|s| {
