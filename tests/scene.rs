@@ -41,7 +41,7 @@ fn assert_valid(config: &SceneConfig, scene: &Scene) {
             "object {i} left the area: {p:?}"
         );
         assert!(p.z > 0.0 && p.z < 0.5, "object {i} height {p:?}");
-        assert!((Quat::from_array(o.rotation).length() - 1.0).abs() < 1e-4);
+        assert!((Quat::from_array(o.rotation_world_from_object).length() - 1.0).abs() < 1e-4);
     }
     // No interpenetration between objects, with the ground, or with the occluder.
     let ground = (
@@ -236,7 +236,8 @@ fn rest_stats(scene: &Scene) -> RestStats {
             let drift = (body.translation() - Vec3::from_array(o.position_world)).length();
             // Angle of the relative rotation from its vector part (exact near zero, where
             // the acos of a dot product loses it to rounding).
-            let relative = *body.rotation() * Quat::from_array(o.rotation).inverse();
+            let relative =
+                *body.rotation() * Quat::from_array(o.rotation_world_from_object).inverse();
             let turn = 2.0 * relative.xyz().length().min(1.0).asin();
             let k = o.shape.index();
             stats.drift_m[k] = stats.drift_m[k].max(drift);
@@ -472,7 +473,7 @@ fn one_object_scene(position_world: [f32; 3]) -> Scene {
             colour: Colour::Red,
             size_m: 0.16,
             position_world,
-            rotation: [0.0, 0.0, 0.0, 1.0],
+            rotation_world_from_object: [0.0, 0.0, 0.0, 1.0],
         }],
         rests_on: vec![],
         occluder: None,

@@ -128,7 +128,7 @@ pub(crate) fn scene_update(scene: &Scene, t: u64) -> SceneUpdate {
     };
     for object in &scene.objects {
         let position = Vec3::from_array(object.position_world);
-        let rotation = Quat::from_array(object.rotation);
+        let rotation = Quat::from_array(object.rotation_world_from_object);
         let pose = |extra: Quat| Pose {
             position: Some(vector(position)),
             orientation: Some(quaternion(rotation * extra)),

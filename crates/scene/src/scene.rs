@@ -40,8 +40,10 @@ pub struct SceneObject {
     pub size_m: f32,
     /// Object-frame origin in the world, metres.
     pub position_world: [f32; 3],
-    /// `world_from_object` rotation as a unit quaternion `[x, y, z, w]`.
-    pub rotation: [f32; 4],
+    /// `world_from_object` rotation as a unit quaternion `[x, y, z, w]` (`rotation` in the
+    /// scene JSON and the Python dicts).
+    #[serde(rename = "rotation")]
+    pub rotation_world_from_object: [f32; 4],
 }
 
 impl SceneObject {
@@ -56,7 +58,7 @@ impl SceneObject {
     pub fn pose(&self) -> Pose {
         Pose::from_parts(
             Vec3::from_array(self.position_world),
-            Quat::from_array(self.rotation),
+            Quat::from_array(self.rotation_world_from_object),
         )
     }
 
@@ -64,7 +66,7 @@ impl SceneObject {
     #[must_use]
     pub fn world_from_object(&self) -> Mat4 {
         Mat4::from_rotation_translation(
-            Quat::from_array(self.rotation),
+            Quat::from_array(self.rotation_world_from_object),
             Vec3::from_array(self.position_world),
         )
     }
@@ -340,7 +342,7 @@ pub fn generate_scene(config: &SceneConfig, seed: u64, index: u64) -> Result<Sce
                 colour: p.colour,
                 size_m: p.size_m,
                 position_world: position.to_array(),
-                rotation: rotation.normalize().to_array(),
+                rotation_world_from_object: rotation.normalize().to_array(),
             })
             .collect();
         if let Some(rests_on) = check_settled(config, &objects, occluder.as_ref()) {

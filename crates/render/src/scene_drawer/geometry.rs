@@ -91,7 +91,7 @@ pub(super) fn placements(scene: &Scene, unit_radius: &[f32; KINDS]) -> Vec<(usiz
 
 /// An object's rotation and its unit mesh's placement in the world.
 fn object_world_from_mesh(o: &SceneObject) -> (Quat, Mat4) {
-    let rotation = Quat::from_array(o.rotation).normalize();
+    let rotation = Quat::from_array(o.rotation_world_from_object).normalize();
     let world_from_mesh = Mat4::from_scale_rotation_translation(
         Vec3::splat(o.size_m),
         rotation,

@@ -371,7 +371,7 @@ mod testing {
             colour: Colour::ALL[id % Colour::ALL.len()],
             size_m,
             position_world,
-            rotation,
+            rotation_world_from_object: rotation,
         }
     }
 

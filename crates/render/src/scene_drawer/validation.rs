@@ -83,11 +83,14 @@ pub(super) fn validate_scene(request: usize, scene: &Scene) -> Result<(), Render
                 format!("position {:?} is not finite", o.position_world),
             ));
         }
-        let q = Quat::from_array(o.rotation);
+        let q = Quat::from_array(o.rotation_world_from_object);
         if !q.is_finite() || (q.length() - 1.0).abs() > 1e-3 {
             return Err(bad(
                 k,
-                format!("rotation {:?} is not a unit quaternion", o.rotation),
+                format!(
+                    "rotation {:?} is not a unit quaternion",
+                    o.rotation_world_from_object
+                ),
             ));
         }
     }
@@ -232,10 +235,19 @@ mod tests {
             (|s| s.objects[1].id = 5, Some(1)),
             (|s| s.objects[0].size_m = 0.0, Some(0)),
             (|s| s.objects[1].position_world[2] = f32::NAN, Some(1)),
-            (|s| s.objects[1].rotation = [0.0, 0.0, 0.0, 2.0], Some(1)),
-            (|s| s.objects[1].rotation = [0.0, 0.0, 0.0, 1.002], Some(1)),
+            (
+                |s| s.objects[1].rotation_world_from_object = [0.0, 0.0, 0.0, 2.0],
+                Some(1),
+            ),
+            (
+                |s| s.objects[1].rotation_world_from_object = [0.0, 0.0, 0.0, 1.002],
+                Some(1),
+            ),
             // Within 1e-3 of unit length is a unit quaternion.
-            (|s| s.objects[1].rotation = [0.0, 0.0, 0.0, 1.0005], None),
+            (
+                |s| s.objects[1].rotation_world_from_object = [0.0, 0.0, 0.0, 1.0005],
+                None,
+            ),
             (
                 |s| s.occluder.as_mut().unwrap().half_extents_m[0] = -0.1,
                 Some(usize::MAX),
