@@ -193,6 +193,8 @@ class Peek(NamedTuple):
     """The model's answers on each action's next frame, from the current state."""
     labels: streams.FrameLabels
     """Their labels."""
+    q: torch.Tensor
+    """[A·B, A] the Q head's values at each action's next state."""
     observations: list[tuple[dict[str, np.ndarray], dict[str, np.ndarray]]]
     """Each action's (observation, labels) from ``env.peek``."""
 
@@ -219,7 +221,7 @@ def peek(
     ]
     out, _ = model.step(cat_frames(frames), state.repeat(env.n_actions))
     lab = streams.cat_labels([streams.frame_labels(labels, config.resolution, device) for _, labels in peeks])
-    return Peek(model.heads(out.embedding, lab.queries, out.pairs), lab, peeks)
+    return Peek(model.heads(out.embedding, lab.queries, out.pairs), lab, out.q, peeks)
 
 
 def peek_next_delta(
@@ -231,8 +233,14 @@ def peek_next_delta(
     rig: Rig | None,
     device: torch.device,
     screen_uv_visible_only: bool = False,
+    bootstrap: float = 0.0,
 ) -> torch.Tensor:
-    """δ of the next frame under every action, [A, B], with no gradient (:func:`peek`)."""
+    """δ of the next frame under every action, [A, B], with no gradient (:func:`peek`).
+
+    With ``bootstrap`` γ > 0, each action's next δ minus γ times the best Q of the state it
+    leads to (the Q head's own estimate of what the following move would gain there)."""
     seen = peek(model, env, state, previous_views, visited, rig, device)
     next_delta = streams.delta(streams.stream_losses(seen.heads, seen.labels, screen_uv_visible_only))
+    if bootstrap:
+        next_delta = next_delta - bootstrap * seen.q.max(dim=1).values
     return next_delta.view(env.n_actions, env.num_envs)

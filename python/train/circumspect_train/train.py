@@ -140,6 +140,10 @@ class Args(EnvArgs):
     peek_window: int = 0
     """With ``q_target=peek``: draw the peeked frames from the first ``peek_window`` decisions
     of an episode only (0: from all of them)."""
+    peek_bootstrap: float = 0.0
+    """With ``q_target=peek``: each action's target also counts γ = this times the best Q of
+    the state it leads to (the Q head's estimate, at the peeked frame, of what the following
+    move gains there), so a view that sets up a good next move scores higher (0: one-step targets)."""
     q_replay_updates: int = 0
     """With ``q_target=peek`` and the detached action-conditioned Q head: keep the peeked states
     of the last this many updates, and after each update take ``q_replay_steps`` more Adam
@@ -328,11 +332,15 @@ def peek_advantages(
     rig: Rig | None,
     device: torch.device,
     screen_uv_visible_only: bool,
+    bootstrap: float = 0.0,
 ) -> torch.Tensor:
     """For every action, how much lower than the mean over actions the next frame's δ is
     (no gradient): ``env.peek`` shows each action's next view, and the model, from its current
-    ``state``, answers on it. Returns [B, A]."""
-    stacked = peek_next_delta(model, env, state, views, visited, rig, device, screen_uv_visible_only).T  # [B, A]
+    ``state``, answers on it. With ``bootstrap`` γ > 0, the next δ less γ times the best Q of
+    the state the action leads to (:func:`envs.peek_next_delta`). Returns [B, A]."""
+    stacked = peek_next_delta(
+        model, env, state, views, visited, rig, device, screen_uv_visible_only, bootstrap
+    ).T  # [B, A]
     return stacked.mean(dim=1, keepdim=True) - stacked
 
 
@@ -350,6 +358,7 @@ def run_episode(
     peek_at: frozenset[int] = frozenset(),
     screen_uv_visible_only: bool = False,
     keep_peek_inputs: bool = False,
+    peek_bootstrap: float = 0.0,
 ) -> Episode:
     """One ε-greedy episode of T frames over the env groups ``envs``, keeping the graph for
     backpropagation through time.
@@ -360,8 +369,8 @@ def run_episode(
     timing: every group's actions are drawn in the same order either way. ``timer["env"]``
     gains the time the model waited for envs, ``timer["env_busy"]`` the envs' own wall time.
     At the frames in ``peek_at`` every action of every env is also peeked
-    (:func:`peek_advantages`), before the action is drawn; with ``keep_peek_inputs`` the Q
-    head's inputs there are kept too (for the Q replay).
+    (:func:`peek_advantages`, with ``peek_bootstrap`` as its γ), before the action is drawn;
+    with ``keep_peek_inputs`` the Q head's inputs there are kept too (for the Q replay).
 
     Acting needs only s_i, the pair memory and Q per frame; the stream heads then run once on
     all T·B frames. Env b of group g is row g·(B / groups) + b.
@@ -411,7 +420,15 @@ def run_episode(
                 assert state is not None
                 peek_targets.append(
                     peek_advantages(
-                        model, env, state, previous_views[g], visited[g], rig, device, screen_uv_visible_only
+                        model,
+                        env,
+                        state,
+                        previous_views[g],
+                        visited[g],
+                        rig,
+                        device,
+                        screen_uv_visible_only,
+                        peek_bootstrap,
                     )
                 )
                 peek_q.append(out.q)
@@ -491,6 +508,8 @@ def _check_args(args: Args) -> None:
         raise ValueError(f"unknown q_target {args.q_target!r}; choose one of {rl.Q_TARGETS}")
     if args.peek_frames < 0:
         raise ValueError(f"peek_frames must be >= 0, got {args.peek_frames}")
+    if not 0.0 <= args.peek_bootstrap < 1.0:
+        raise ValueError(f"peek_bootstrap must be in [0, 1), got {args.peek_bootstrap}")
     if args.peek_window < 0:
         raise ValueError(f"peek_window must be >= 0 (0: every decision), got {args.peek_window}")
     if args.q_replay_updates < 0 or args.q_replay_steps < 1 or args.q_replay_batch < 1:
@@ -552,7 +571,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         peek_at = _peek_frames(args, action_rng)
         episode = run_episode(
             net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
-            args.screen_uv_visible_only, replay is not None,
+            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap,
         )  # fmt: skip
         losses = _losses(args, episode, w_exists, device)
         loss = losses.supervised + args.q_coef * losses.q
