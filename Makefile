@@ -61,7 +61,9 @@ venv: .stamps/venv
 	$(PIP) install -q -r requirements-dev.txt
 	@touch $@
 
-# The wheel, built with maturin (release) and installed into .venv.
+# The wheel, built with maturin (release) and installed into .venv. It shares target/release
+# with the Rust tests' build (RUST_TESTS below): crates/workspace-hack gives both the same
+# features, so after that build maturin compiles only pyo3, numpy and pybind.
 wheel: .stamps/wheel
 .stamps/wheel: .stamps/venv $(RUST_SOURCES) $(PY_SOURCES)
 	rm -rf target/wheels
