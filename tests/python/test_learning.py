@@ -37,7 +37,8 @@ from circumspect_train.model import (  # noqa: E402
     model_config,
 )
 from circumspect_train.perception import FramePairs, PairMemory, PairState  # noqa: E402
-from circumspect_train.train import Args, exists_weight, parameter_groups, peek_advantages, run_episode  # noqa: E402
+from circumspect_train.rollout import peek_advantages, run_episode  # noqa: E402
+from circumspect_train.train import Args, exists_weight, parameter_groups  # noqa: E402
 
 CPU = torch.device("cpu")
 

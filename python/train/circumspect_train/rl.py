@@ -13,7 +13,7 @@ head is regressed with a squared error on one of three targets (:data:`Q_TARGETS
 - ``peek``: counterfactual one-step targets for every action at a few frames of each
   episode: the env's ``peek`` shows what each action would see next, the model answers on
   it, and action a's target is the mean over actions of the next δ minus its own next δ
-  (``train.peek_advantages``). No other env and no later frame adds noise to it.
+  (``rollout.peek_advantages``). No other env and no later frame adds noise to it.
 
 With peek targets the Q head (detached from the trunk) can also learn from the peeked states
 of recent updates: :class:`QReplay` keeps their inputs and targets for extra Q-only steps.
