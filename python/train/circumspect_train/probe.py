@@ -31,7 +31,7 @@ import torch
 from tqdm import tqdm
 
 import circumspect as cs
-from circumspect_train import streams
+from circumspect_train import rl, streams
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import BatchArgs, frame_input, peek, pick_device, rig_for, visit
 from circumspect_train.evaluate import load_trained, trained_env
@@ -174,13 +174,6 @@ def fit_head(head: QHead, states: ProbeStates, target: str, steps: int, batch: i
     return head
 
 
-def _corr(a: torch.Tensor, b: torch.Tensor) -> float:
-    a, b = a.flatten().double(), b.flatten().double()
-    a, b = a - a.mean(), b - b.mean()
-    denominator = float(a.norm() * b.norm())
-    return float(a @ b) / denominator if denominator > 0 else 0.0
-
-
 @torch.no_grad()
 def score(advantages: torch.Tensor, states: ProbeStates) -> dict[str, Any]:
     """How [N, A] advantages (a head's, or any ranking's) fit ``states``: their correlation
@@ -190,9 +183,9 @@ def score(advantages: torch.Tensor, states: ProbeStates) -> dict[str, Any]:
     rows = torch.arange(len(first))
     frames = sorted(int(f) for f in states.frame.unique())
     return {
-        "correlation": {name: _corr(advantages, t) for name, t in states.targets.items()},
+        "correlation": {name: rl.correlation(advantages, t) for name, t in states.targets.items()},
         "correlation_per_frame": {
-            name: [_corr(advantages[states.frame == f], t[states.frame == f]) for f in frames]
+            name: [rl.correlation(advantages[states.frame == f], t[states.frame == f]) for f in frames]
             for name, t in states.targets.items()
         },
         "first_choice_advantage": {name: float(t[rows, first].mean()) for name, t in states.targets.items()},

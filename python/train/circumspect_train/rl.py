@@ -61,6 +61,15 @@ def advantage_targets(returns: torch.Tensor) -> torch.Tensor:
     return returns - returns.mean(dim=0, keepdim=True)
 
 
+def correlation(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Pearson's correlation over every entry of two tensors of one shape (0 when either is
+    constant): how well Q advantages rank actions as their targets do."""
+    a, b = a.detach().flatten().double(), b.detach().flatten().double()
+    a, b = a - a.mean(), b - b.mean()
+    denominator = float(a.norm() * b.norm())
+    return float(a @ b) / denominator if denominator > 0 else 0.0
+
+
 def q_loss(q: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     """Mean squared error between Q values and their targets (any matching shape)."""
     return ((q - targets) ** 2).mean()

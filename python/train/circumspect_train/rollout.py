@@ -218,7 +218,4 @@ def q_target_correlation(episode: Episode) -> float:
     if episode.peek_q is None or episode.peek_targets is None:
         return 0.0
     q = episode.peek_q.detach()
-    a = (q - q.mean(dim=1, keepdim=True)).flatten()
-    t = episode.peek_targets.flatten()
-    denominator = float(a.std() * t.std())
-    return float(((a - a.mean()) * (t - t.mean())).mean()) / denominator if denominator > 0 else 0.0
+    return rl.correlation(q - q.mean(dim=1, keepdim=True), episode.peek_targets)
