@@ -606,6 +606,21 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
     assert "holm" in results["comparisons"]["static+5"]["success_early"]
     hist = results["policies"]["static+2"]["action_histogram_per_frame"]
     assert hist == [[0, 0, 0, 0, 0, 4, 0]] * 2  # action index 5 is +2, every episode, both moves
+    # actions.csv: the move after each frame 1..T-1 of every policy's episodes, which the
+    # per-frame histograms count
+    with (out / "actions.csv").open() as fh:
+        moves = list(csv.DictReader(fh))
+    assert list(moves[0]) == ["policy", "episode", "frame", "action", "move"]
+    for policy in evaluate.POLICIES:
+        mine = [m for m in moves if m["policy"] == policy]
+        assert sorted((int(m["episode"]), int(m["frame"])) for m in mine) == [(e, f) for e in range(4) for f in (1, 2)]
+        assert all(int(m["move"]) == results["actions"][int(m["action"])] for m in mine)
+        if policy != "random":  # its histogram counts all three seeds' moves, its rows the first seed's
+            counts = [
+                [sum(int(m["frame"]) == f and int(m["action"]) == a for m in mine) for a in range(7)] for f in (1, 2)
+            ]
+            assert counts == results["policies"][policy]["action_histogram_per_frame"]
+    assert {int(m["move"]) for m in moves if m["policy"] == "static+5"} == {5}
     for name in ("success.png", "delta.png", "trajectories.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # Every policy's rows are what it scores when run again on the same episodes (the random

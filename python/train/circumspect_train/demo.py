@@ -2,7 +2,7 @@
 
 ``circumspect-demo --out results/`` trains one model per setup (plain, occluder) on live
 scenes for a fixed number of updates, evaluates random (3 seeds), static +1/+2/+5, greedy and
-oracle on the same 512 test-split episodes, and writes ``results/<setup>/`` (episodes.csv,
+oracle on the same 512 test-split episodes, and writes ``results/<setup>/`` (episodes.csv, actions.csv,
 success.csv, streams.csv, eval.json, success.png, delta.png, trajectories.png) plus
 ``results/summary.csv`` / ``summary.json``, and prints the tables with the greedy policy's
 paired differences. It does a fixed amount of work, so two machines give the same numbers for

@@ -19,6 +19,9 @@ Holm's correction across the baselines (``stats.py``). Written under ``--out``:
 
 - ``episodes.csv``: ``policy,episode,frame,success,delta``, one row per policy, episode and
   frame 1..T (S at τ = ``--tau``), the raw results behind every number;
+- ``actions.csv``: ``policy,episode,frame,action,move``, the move each policy made after frames
+  1..T−1 of each episode (an index into the action set, and its step in views; the random
+  policy's: its first seed's run);
 - ``success.csv`` (S per policy, τ and frame), ``streams.csv``, ``eval.json`` (everything,
   with the comparisons and the action histograms per frame);
 - ``success.png`` (S against frames seen, with 95 % bands), ``delta.png`` and
@@ -67,7 +70,7 @@ class EvalArgs(BatchArgs):
     checkpoint: str = "runs/circumspect__plain__s1/checkpoint.pt"
     """Checkpoint written by ``circumspect-train``."""
     out: str = "results"
-    """Output directory (episodes.csv, success.csv, streams.csv, eval.json and the plots)."""
+    """Output directory (episodes.csv, actions.csv, success.csv, streams.csv, eval.json and the plots)."""
     policies: tuple[str, ...] = POLICIES
     """Policies to evaluate (any of random, static+1, static+2, static+5, static+K, greedy, oracle)."""
     episodes: int = 512
@@ -273,9 +276,18 @@ def compare(
 
 
 def write_results(results: dict[str, Any], per_episode: dict[str, dict[str, np.ndarray]], out_dir: Path) -> None:
-    """episodes.csv, success.csv, streams.csv and eval.json under ``out_dir``."""
+    """episodes.csv, actions.csv, success.csv, streams.csv and eval.json under ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     steps = results["steps"]
+    moves = results["actions"]
+    with (out_dir / "actions.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["policy", "episode", "frame", "action", "move"])
+        for policy, res in per_episode.items():
+            taken = res["actions"]
+            for e in range(taken.shape[0]):
+                for i in range(steps - 1):
+                    writer.writerow([policy, e, i + 1, int(taken[e, i]), moves[int(taken[e, i])]])
     with (out_dir / "episodes.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["policy", "episode", "frame", "success", "delta"])
@@ -473,7 +485,8 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
                 "metrics": {k: np.mean([r["metrics"][k] for r in runs], axis=0) for k in runs[0]["metrics"]},
                 "trajectories": runs[0]["trajectories"],
             }
-        per_episode[policy] = {"success": run["success"], "delta": run["delta"]}
+        # actions.csv: the random policy's moves are its first seed's (its success and δ the mean)
+        per_episode[policy] = {"success": run["success"], "delta": run["delta"], "actions": runs[0]["actions"]}
         results["policies"][policy] = summarise(run, clusters, env.n_actions, args.replicates)
         results["seconds"][policy] = time.perf_counter() - t0
         if write_recordings is not None:  # now, so that one policy's frames are held at a time
