@@ -332,7 +332,7 @@ def test_peek_targets_are_each_action_s_next_delta_below_the_mean(bootstrap: flo
     model = SceneModel(config).eval()  # running batchnorm statistics: rows do not interact
     rig = rig_for(config, env, CPU)
     obs, labels = env.reset(seed=4)
-    visited = visit(None, labels, rig)
+    visited = visit(None, labels, rig, obs)
     with torch.no_grad():
         _, state = model.step(frame_input(obs, labels, None, rig, config.depth_scale_m, CPU, visited), None)
     views = torch.as_tensor(labels["view"])
@@ -342,7 +342,7 @@ def test_peek_targets_are_each_action_s_next_delta_below_the_mean(bootstrap: flo
     with torch.no_grad():
         for a in range(env.n_actions):
             o, lab = env.peek(np.full(3, a))
-            frame = frame_input(o, lab, views, rig, config.depth_scale_m, CPU, visit(visited, lab, rig))
+            frame = frame_input(o, lab, views, rig, config.depth_scale_m, CPU, visit(visited, lab, rig, o))
             out, _ = model.step(frame, state)
             fl = streams.frame_labels(lab, config.resolution, CPU)
             next_delta = streams.delta(streams.stream_losses(model.heads(out.embedding, fl.queries, out.pairs), fl))

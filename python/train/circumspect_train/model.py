@@ -106,7 +106,7 @@ class ModelConfig:
     CNN-LSTM (whose features the stream losses shape)."""
     dueling: bool = True
     """Q = V + A − mean(A): a state value and per-action advantages (Wang et al., 2016)."""
-    q_coverage: bool = False
+    q_coverage: bool = True
     """With ``q_memory``: the Q head also reads, per action, the share of the placement area
     that the view it leads to would show for the first time (``geometry.Visits``)."""
 

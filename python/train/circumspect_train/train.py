@@ -116,9 +116,9 @@ class Args(EnvArgs):
     q_coverage: bool | None = None
     """Override: the Q head also reads how much of the placement area each action's view would
     show for the first time."""
-    lr: float = 1e-3
-    """Adam learning rate."""
-    readout_lr: float = 3e-3
+    lr: float = 2e-3
+    """Adam learning rate (of everything but the readout's own layers and the Q head)."""
+    readout_lr: float = 6e-3
     """Adam learning rate of the per-pair readout's own layers (its dense head learns from
     per-cell targets and takes a larger step than the recurrent trunk)."""
     q_lr: float = 1e-3
