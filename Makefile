@@ -30,7 +30,7 @@ TRAIN_SOURCES := $(shell find python/train -type f -name '*.py' -o -name pyproje
 
 help:
 	@echo "make demo    set everything up and run the small end-to-end experiment (about 14 min after setup)"
-	@echo "make experiment  the longer run: 3 training seeds per setup (about 85 min)"
+	@echo "make experiment  the longer run: 3 training seeds per setup (about 75 min)"
 	@echo "make test    set everything up and run every test"
 	@echo "make bench   Rust benches (settle, render, assignment, step)"
 	@echo "make bench-python  the Python-side benchmark script"

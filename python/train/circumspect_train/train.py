@@ -115,7 +115,7 @@ class Args(EnvArgs):
     """Override: dueling Q head (V + A − mean A)."""
     q_coverage: bool | None = None
     """Override: the Q head also reads how much of the placement area each action's view would
-    show for the first time."""
+    show for the first time (on in the ``small`` preset)."""
     lr: float = 2e-3
     """Adam learning rate (of everything but the readout's own layers and the Q head)."""
     readout_lr: float = 6e-3
