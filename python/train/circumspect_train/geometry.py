@@ -188,11 +188,15 @@ class Rig:
         """[B, N] views (``views`` [B, N]) → the share of the area's cells each would show for
         the first time: unseen, in its field of view, and with no known surface (the height
         map) above its line of sight."""
-        cells = self.sight_cells[views]  # [B, N, G, K]; index G is a padding cell
+        candidate = self.cells_in_view[views] * (1.0 - visited.seen)[:, None]  # [B, N, G], 0 or 1
+        # Lines of sight only for the candidate cells (unseen, in view): most are not.
+        b, n, g = candidate.nonzero(as_tuple=True)
+        view = views[b, n]
+        cells = self.sight_cells[view, g]  # [M, K]; index G is a padding cell
         padded = torch.cat([visited.height, torch.full_like(visited.height[:, :1], -1.0)], dim=1)
-        heights = padded.gather(1, cells.flatten(1)).view(cells.shape)
-        blocked = (heights >= self.sight_height[views]).any(dim=3)  # [B, N, G]
-        shown = self.cells_in_view[views] * (~blocked).float() * (1.0 - visited.seen)[:, None]
+        blocked = (padded[b[:, None], cells] >= self.sight_height[view, g]).any(dim=1)  # [M]
+        shown = torch.zeros_like(candidate)
+        shown[b, n, g] = (~blocked).to(shown.dtype)
         return shown.sum(dim=2) / self.area_cell_count
 
     def point_map(self, depth_m: torch.Tensor, views: torch.Tensor) -> torch.Tensor:
