@@ -23,7 +23,7 @@ import torch  # noqa: E402
 
 import circumspect as cs  # noqa: E402
 from circumspect_train import evaluate, geometry, rl, stats, streams  # noqa: E402
-from circumspect_train.envs import DEFAULT_ACTIONS, frame_input, make_env, rig_for, visit  # noqa: E402
+from circumspect_train.envs import DEFAULT_ACTIONS, frame_input, make_env, peek_next_delta, rig_for, visit  # noqa: E402
 from circumspect_train.geometry import Motion, Rig  # noqa: E402
 from circumspect_train.model import (  # noqa: E402
     NUM_COLOURS,
@@ -645,6 +645,35 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
         if policy == "random":
             deltas = [r["delta"] for r in runs_again]
     assert not np.allclose(deltas[0], deltas[1])  # the seeds did act differently
+
+
+def test_sweep_oracle_keeps_the_first_move_that_the_peeked_delta_prefers_of_plus_and_minus_five() -> None:
+    """sweep-oracle: at the first frame, +5 or -5, whichever next frame gives the lower true δ
+    (peeked by hand here), then the same move on every frame of the episode."""
+    torch.manual_seed(0)
+    env = small_env(num_envs=4)
+    config = tiny_small_config(env)
+    model = SceneModel(config)
+    run = evaluate.evaluate_policy(model, env, "sweep-oracle", 1, 7, 0.1, CPU, False)
+    taken = run["actions"]
+    right, left = env.actions.index(5), env.actions.index(-5)
+    assert taken.shape == (4, env.steps - 1)
+    assert (taken == taken[:, :1]).all() and set(taken[:, 0].tolist()) <= {right, left}
+    # the first move again: the peeked next δ (envs.peek_next_delta, whose targets the peek
+    # test checks by hand), from the model as evaluate_policy left it (batch statistics)
+    rig = rig_for(config, env, CPU)
+    obs, labels = env.reset(seed=7)
+    visited = visit(None, labels, rig, obs)
+    views = torch.as_tensor(labels["view"])
+    with torch.no_grad():
+        _, state = model.step(frame_input(obs, labels, None, rig, config.depth_scale_m, CPU, visited), None)
+        peeked = peek_next_delta(model, env, state, views, visited, rig, CPU)
+    next_delta = [peeked[right], peeked[left]]
+    assert not torch.allclose(next_delta[0], next_delta[1])
+    np.testing.assert_array_equal(taken[:, 0], np.where((next_delta[0] <= next_delta[1]).numpy(), right, left))
+    with pytest.raises(ValueError, match="lacks"):
+        lopsided = cs.BatchEnv(2, config=env.config, steps=3, actions=(-5, -2, -1, 0, 1, 2, 3), seed=3)
+        evaluate.evaluate_policy(model, lopsided, "sweep-oracle", 1, 0, 0.1, CPU, False)
 
 
 def test_pair_decoding_reports_pairs_above_the_presence_threshold() -> None:

@@ -35,7 +35,7 @@ from circumspect_train.model import (  # noqa: E402
     SceneModel,
     model_config,
 )
-from circumspect_train.train import TIMING_METRICS, Args, train  # noqa: E402
+from circumspect_train.train import TIMING_METRICS, Args, peeked_frames, train  # noqa: E402
 
 TINY_MODEL = [
     "--cnn-channels", "4", "4", "8", "8", "8",
@@ -142,6 +142,21 @@ def test_epsilon_greedy_extremes() -> None:
     random = rl.epsilon_greedy(q, 1.0, gen)
     counts = np.bincount(random.numpy(), minlength=3)
     assert counts.min() > 250  # about 333 each; argmax alone would give none to action 2
+
+
+@pytest.mark.parametrize("peek_first", [False, True])
+def test_peeked_frames_are_drawn_from_the_window_and_peek_first_adds_the_first_decision(peek_first: bool) -> None:
+    args = Args(steps=14, peek_frames=2, peek_window=5, peek_first=peek_first)
+    generator = torch.Generator().manual_seed(0)
+    draws = [peeked_frames(args, generator) for _ in range(200)]
+    assert all(len(d) == 2 + peek_first and max(d) < 5 for d in draws)
+    firsts = sum(0 in d for d in draws)
+    if peek_first:
+        assert firsts == 200 and set().union(*draws) == set(range(5))
+    else:
+        assert 40 < firsts < 120  # 2 of 5 decisions: 0 in 40 % of the draws
+    assert peeked_frames(Args(steps=14, peek_frames=0, peek_first=True), generator) == {0}
+    assert peeked_frames(Args(steps=14, peek_first=True, q_target="mc"), generator) == frozenset()
 
 
 def test_q_targets_equal_mc_returns() -> None:

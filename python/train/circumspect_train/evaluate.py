@@ -1,11 +1,14 @@
 """Evaluate a trained model on held-out scenes under several camera policies (docs/spec.md, docs/learning.md).
 
 For each policy — ``random``, ``static+1``, ``static+2``, ``static+5``, ``greedy`` (argmax Q)
-and ``oracle`` (peek every action, take the one whose next frame gives the lowest true δ) —
-every policy sees the same scenes, from the same start views, with the same queries: episode
-``e`` is the same for all of them. Scenes come from the ``test`` split (``val`` for choosing
-settings and checkpoints; neither is ever trained on). Batchnorm normalises with the
-statistics of the current frame's batch of episodes, as in training
+and ``oracle`` (peek every action, take the one whose next frame gives the lowest true δ),
+and on request ``static±K`` for any move K of the action set and ``sweep-oracle`` (a bound on
+what choosing a sweep's direction can buy: at the first move, the one of ±5 whose next frame
+gives the lower true δ, then that move on every frame) — every policy sees the same scenes,
+from the same start views, with the same queries: episode ``e`` is the same for all of them.
+Scenes come from the ``test`` split (``val`` for choosing settings and checkpoints; neither is
+ever trained on). Batchnorm normalises with the statistics of the current frame's batch of
+episodes, as in training
 (:meth:`SceneModel.use_batch_statistics`). The random policy runs with ``random_seeds``
 seeds and its per-episode results are their mean.
 
@@ -72,7 +75,8 @@ class EvalArgs(BatchArgs):
     out: str = "results"
     """Output directory (episodes.csv, actions.csv, success.csv, streams.csv, eval.json and the plots)."""
     policies: tuple[str, ...] = POLICIES
-    """Policies to evaluate (any of random, static+1, static+2, static+5, static+K, greedy, oracle)."""
+    """Policies to evaluate (any of random, static+1, static+2, static+5, static±K, greedy, oracle,
+    and sweep-oracle, the one-step oracle's choice between ±5 at the first move kept all episode)."""
     episodes: int = 512
     """Episodes per policy (rounded up to whole batches)."""
     split: str = "test"
@@ -140,7 +144,16 @@ def choose_actions(
     if policy == "oracle":
         # The one-step oracle: per env, the action whose next view gives the lowest δ.
         return peek_next_delta(model, env, state, views, visited, rig, device).argmin(dim=0).cpu().numpy()
-    raise ValueError(f"unknown policy {policy!r}; choose from {POLICIES} or static+K")
+    if policy == "sweep-oracle":
+        # The one-step oracle between the two largest moves (+m first on a tie); evaluate_policy
+        # keeps the move it picks at the first frame for the whole episode.
+        reach = max(abs(a) for a in env.actions)
+        if reach not in env.actions or -reach not in env.actions:
+            raise ValueError(f"policy {policy}: the action set {env.actions} lacks +{reach} or -{reach}")
+        right, left = env.actions.index(reach), env.actions.index(-reach)
+        next_delta = peek_next_delta(model, env, state, views, visited, rig, device)
+        return np.where((next_delta[right] <= next_delta[left]).cpu().numpy(), right, left)
+    raise ValueError(f"unknown policy {policy!r}; choose from {POLICIES}, sweep-oracle or static±K")
 
 
 @torch.no_grad()
@@ -215,7 +228,10 @@ def evaluate_policy(
                     traj["delta"].append(float(deltas[r * batch + b, i]))
             if i == steps - 1:
                 break
-            actions = choose_actions(policy, out, env, model, state, views, visited, rig, rng, device)
+            if policy == "sweep-oracle" and i > 0:
+                actions = actions_taken[rows, 0]  # a sweep: the first move, every frame
+            else:
+                actions = choose_actions(policy, out, env, model, state, views, visited, rig, rng, device)
             actions_taken[rows, i] = actions
             for b, traj in enumerate(kept if keep_frames else []):
                 traj["actions"].append(int(actions[b]))

@@ -137,6 +137,10 @@ class Args(EnvArgs):
     peek_window: int = 0
     """With ``q_target=peek``: draw the peeked frames from the first ``peek_window`` decisions
     of an episode only (0: from all of them)."""
+    peek_first: bool = False
+    """With ``q_target=peek``: also peek the first decision of every episode, on top of the
+    ``peek_frames`` drawn from the others (the first move sets the direction of the sweep that
+    the greedy policy then keeps)."""
     peek_bootstrap: float = 0.0
     """With ``q_target=peek``: each action's target also counts γ = this times the best Q of
     the state it leads to (the Q head's estimate, at the peeked frame, of what the following
@@ -314,8 +318,10 @@ def _check_args(args: Args) -> None:
             f"q_replay_updates must be >= 0 and q_replay_steps, q_replay_batch >= 1, got "
             f"{args.q_replay_updates}, {args.q_replay_steps}, {args.q_replay_batch}"
         )
-    if args.q_replay_updates and (args.q_target != "peek" or not args.peek_frames):
-        raise ValueError("q_replay_updates replays peeked states: it needs q_target=peek and peek_frames >= 1")
+    if args.q_replay_updates and (args.q_target != "peek" or not (args.peek_frames or args.peek_first)):
+        raise ValueError(
+            "q_replay_updates replays peeked states: it needs q_target=peek and peek_frames >= 1 or peek_first"
+        )
 
 
 def env_groups(args: Args) -> int:
@@ -365,7 +371,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         timer_before = dict(timer)
         eps = rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor)
         obs_labels = _reset_envs(args, ranks, envs, update, timer)
-        peek_at = _peek_frames(args, action_rng)
+        peek_at = peeked_frames(args, action_rng)
         episode = run_episode(
             net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
             args.screen_uv_visible_only, replay is not None, args.peek_bootstrap,
@@ -607,11 +613,14 @@ def _replay_q(
         optimizer.step()
 
 
-def _peek_frames(args: Args, action_rng: torch.Generator) -> frozenset[int]:
+def peeked_frames(args: Args, action_rng: torch.Generator) -> frozenset[int]:
     """The frames of this update's episodes whose every action is peeked (``q_target=peek``)."""
-    if args.q_target == "peek" and args.peek_frames:
+    if args.q_target == "peek" and (args.peek_frames or args.peek_first):
         decisions = args.steps - 1
         window = min(args.peek_window, decisions) if args.peek_window else decisions
+        if args.peek_first:
+            order = 1 + torch.randperm(window - 1, generator=action_rng)[: args.peek_frames]
+            return frozenset([0, *(int(i) for i in order)])
         order = torch.randperm(window, generator=action_rng)[: args.peek_frames]
         return frozenset(int(i) for i in order)
     return frozenset()
