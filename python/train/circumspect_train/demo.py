@@ -6,7 +6,7 @@ oracle on the same 512 test-split episodes, and writes ``results/<setup>/`` (epi
 success.csv, streams.csv, eval.json, success.png, delta.png, trajectories.png) plus
 ``results/summary.csv`` / ``summary.json``, and prints the tables with the greedy policy's
 paired differences. It does a fixed amount of work, so two machines give the same numbers for
-the same seed; on the 2-core VM it takes about 14 minutes (docs/benchmarks.md, "Demo"). ``--quick``
+the same seed; on the 2-core VM it takes about 12 minutes (docs/benchmarks.md, "Demo"). ``--quick``
 runs a few updates and episodes only (for tests).
 """
 
