@@ -146,7 +146,9 @@ def choose_actions(
         return peek_next_delta(model, env, state, views, visited, rig, device).argmin(dim=0).cpu().numpy()
     if policy == "sweep-oracle":
         # The one-step oracle between the two largest moves (+m first on a tie); evaluate_policy
-        # keeps the move it picks at the first frame for the whole episode.
+        # keeps the move it picks at the first frame for the whole episode. Every action is
+        # peeked, not just these two: the peek's batchnorm normalises over all of them, so the
+        # two δ are exactly the ones the oracle compares.
         reach = max(abs(a) for a in env.actions)
         if reach not in env.actions or -reach not in env.actions:
             raise ValueError(f"policy {policy}: the action set {env.actions} lacks +{reach} or -{reach}")
