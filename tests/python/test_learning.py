@@ -22,8 +22,18 @@ if str(TRAIN_SRC) not in sys.path:
 import torch  # noqa: E402
 
 import circumspect as cs  # noqa: E402
-from circumspect_train import evaluate, geometry, rl, stats, streams  # noqa: E402
-from circumspect_train.envs import DEFAULT_ACTIONS, frame_input, make_env, peek_next_delta, rig_for, visit  # noqa: E402
+from circumspect_train import evaluate, geometry, rl, stats, streams, sweeps  # noqa: E402
+from circumspect_train.envs import (  # noqa: E402
+    DEFAULT_ACTIONS,
+    frame_input,
+    largest_moves,
+    make_env,
+    peek_next_delta,
+    peek_sweeps,
+    rig_for,
+    sweep_actions,
+    visit,
+)
 from circumspect_train.geometry import Motion, Rig  # noqa: E402
 from circumspect_train.model import (  # noqa: E402
     NUM_COLOURS,
@@ -38,7 +48,7 @@ from circumspect_train.model import (  # noqa: E402
 )
 from circumspect_train.perception import FramePairs, PairMemory, PairState  # noqa: E402
 from circumspect_train.rollout import peek_advantages, run_episode  # noqa: E402
-from circumspect_train.train import Args, exists_weight, parameter_groups  # noqa: E402
+from circumspect_train.train import Args, _check_args, _losses, exists_weight, parameter_groups  # noqa: E402
 
 CPU = torch.device("cpu")
 
@@ -353,6 +363,80 @@ def test_peek_targets_are_each_action_s_next_delta_below_the_mean(bootstrap: flo
     assert isinstance(state, ModelState) and isinstance(state.pairs, PairState)
 
 
+def test_sweep_peeks_are_each_sweep_s_mean_delta_as_an_env_that_moves_would_give_it() -> None:
+    """peek_sweeps: the mean δ over the next K frames of a +5 sweep and of a -5 one, from the
+    model's state after frame 1, equal to stepping a real env K times each way."""
+    assert sweep_actions(5, 3) == (5, 10, 15, -5, -10, -15)
+    with pytest.raises(ValueError, match="at least 1"):
+        sweep_actions(5, 0)
+    assert largest_moves(DEFAULT_ACTIONS, "test") == (6, 0)
+    for lacking in ((-5, -2, 0, 2, 3), ((1, 0), (0, 1), (-3, -1))):
+        with pytest.raises(ValueError, match="test: the action set .* lacks"):
+            largest_moves(lacking, "test")  # type: ignore[arg-type]
+    torch.manual_seed(0)
+    env = small_env(num_envs=3)
+    config = tiny_small_config(env)
+    model = SceneModel(config).eval()  # running batchnorm statistics: rows do not interact
+    rig = rig_for(config, env, CPU)
+    twin = cs.BatchEnv(3, config=env.config, steps=env.steps, actions=sweep_actions(5, 3), seed=3)
+    obs, labels = twin.reset(seed=4)
+    visited = visit(None, labels, rig, obs)
+    with torch.no_grad():
+        _, state = model.step(frame_input(obs, labels, None, rig, config.depth_scale_m, CPU, visited), None)
+    views = torch.as_tensor(labels["view"])
+    got = peek_sweeps(model, twin, state, views, visited, rig, CPU)
+    assert got.shape == (2, 3)
+    for row, move in enumerate((5, -5)):
+        walker = cs.BatchEnv(3, config=env.config, steps=env.steps, actions=env.actions, seed=3)
+        o, lab = walker.reset(seed=4)
+        seen, previous, st, total = visit(None, lab, rig, o), views, state, torch.zeros(3)
+        with torch.no_grad():
+            for _ in range(3):
+                o, lab = walker.step(np.full(3, env.actions.index(move)))
+                seen = visit(seen, lab, rig, o)
+                out, st = model.step(frame_input(o, lab, previous, rig, config.depth_scale_m, CPU, seen), st)
+                fl = streams.frame_labels(lab, config.resolution, CPU)
+                total += streams.delta(streams.stream_losses(model.heads(out.embedding, fl.queries, out.pairs), fl))
+                previous = torch.as_tensor(lab["view"])
+        torch.testing.assert_close(got[row], total / 3, atol=1e-4, rtol=1e-4)
+    assert not torch.allclose(got[0], got[1])
+
+
+def test_sweep_targets_at_the_first_frame_enter_the_q_loss() -> None:
+    """With sweep twins, run_episode keeps Q of +5 and -5 at the first frame and targets that
+    are each sweep's mean δ below the two sweeps' mean; the Q loss adds their squared error."""
+    torch.manual_seed(0)
+    env = small_env(num_envs=3)
+    config = tiny_small_config(env)
+    model = SceneModel(config).train()
+    net = RecordingNet(model)
+    twin = cs.BatchEnv(3, config=env.config, steps=env.steps, actions=sweep_actions(5, 2), seed=3)
+    twin.reset(seed=8)
+    timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0}
+    rig = rig_for(config, env, CPU)
+    episode = run_episode(
+        net, model, [env], [env.reset(seed=8)], 0.5, torch.Generator().manual_seed(4), CPU, timer, rig=rig,
+        peek_at=frozenset([1]), twins=[twin],
+    )  # fmt: skip
+    assert episode.sweep_q is not None and episode.sweep_targets is not None
+    right, left = env.actions.index(5), env.actions.index(-5)
+    assert episode.sweep_q.tolist() == net.q[0][:, [right, left]].tolist()
+    assert episode.sweep_targets.shape == (3, 2)
+    torch.testing.assert_close(episode.sweep_targets.sum(dim=1), torch.zeros(3), atol=1e-5, rtol=0)
+    assert (episode.sweep_targets.abs() > 0).all()
+    args = Args(sweep_frames=2)
+    with_sweeps = _losses(args, episode, 1.0, CPU).q
+    without = _losses(args, episode._replace(sweep_q=None, sweep_targets=None), 1.0, CPU).q
+    want = ((episode.sweep_q - episode.sweep_targets) ** 2).mean()
+    assert (with_sweeps - without).item() == pytest.approx(want.item(), rel=1e-5)
+    for bad, match in (
+        ({"sweep_frames": 14}, "sweep_frames must be in"),
+        ({"sweep_frames": 2, "q_target": "mc"}, "q_target=peek"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            _check_args(Args(**bad))  # type: ignore[arg-type]
+
+
 class RecordingNet(torch.nn.Module):
     """The model as ``run_episode`` calls it to act, keeping every frame's Q [B, A] (with its graph)."""
 
@@ -567,10 +651,11 @@ def test_holm_steps_down() -> None:
 # --- evaluation outputs ------------------------------------------------------------------
 
 
-def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
-    """episodes.csv holds T rows per policy and episode, each policy's S and δ of its own run on
-    the same episodes (the random policy's: the mean of its seeds' runs), which eval.json sums up."""
-    runs = tmp_path / "runs"
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The runs directory of a two-update ``circumspect-train`` run ``t`` (plain setup, 32², 3
+    frames, a tiny network)."""
+    runs = tmp_path_factory.mktemp("tiny") / "runs"
     tiny = ["--cnn-channels", "4", "4", "8", "8", "8", "--lstm-hidden", "16", "--fc-width", "16",
             "--embedding", "16", "--head-hidden", "16", "--decoder-hidden", "16"]  # fmt: skip
     common = ["--resolution", "32", "--num-envs", "2", "--steps", "3", "--threads", "1", "--no-progress"]
@@ -582,6 +667,13 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
         [sys.executable, "-m", "circumspect_train.train", "--runs-dir", str(runs), "--run-name", "t", "--updates", "2",
          *common, *tiny], env=env, check=True, capture_output=True, cwd=ROOT,
     )  # fmt: skip
+    return runs
+
+
+def test_evaluation_writes_paired_raw_results(tmp_path: Path, tiny_run: Path) -> None:
+    """episodes.csv holds T rows per policy and episode, each policy's S and δ of its own run on
+    the same episodes (the random policy's: the mean of its seeds' runs), which eval.json sums up."""
+    runs = tiny_run
     out = tmp_path / "eval"
     evaluate.evaluate(
         evaluate.EvalArgs(checkpoint=str(runs / "t" / "checkpoint.pt"), out=str(out), episodes=4, num_envs=2,
@@ -647,6 +739,81 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path) -> None:
     assert not np.allclose(deltas[0], deltas[1])  # the seeds did act differently
 
 
+def test_sweeps_choose_each_episode_s_sweep_by_what_the_other_checkpoints_found_better() -> None:
+    """The sweep-direction analysis (sweeps.py) against hand computations."""
+    plus = np.array([[0.5, 0.2, 0.4], [0.1, 0.3, 0.4], [0.6, 0.1, 0.2]])
+    minus = np.array([[0.4, 0.3, 0.4], [0.2, 0.1, 0.4], [0.6, 0.4, 0.1]])
+    diff = plus - minus  # [[.1, -.1, 0], [-.1, .2, 0], [0, -.3, .1]]
+    shared = sweeps.shared_preference(plus, minus)
+    np.testing.assert_allclose(shared, [diff[1] + diff[2], diff[0] + diff[2], diff[0] + diff[1]])
+    np.testing.assert_allclose(shared[0], [-0.1, -0.1, 0.1], atol=1e-12)
+    # -5 where the preference is below 0; +5 where it is above or ties
+    np.testing.assert_allclose(sweeps.sweep_by(shared[0], plus[0], minus[0]), [0.4, 0.3, 0.4])
+    np.testing.assert_allclose(sweeps.sweep_by(np.zeros(3), plus[0], minus[0]), plus[0])
+    with pytest.raises(ValueError, match="two checkpoints"):
+        sweeps.shared_preference(plus[:1], minus[:1])
+    # greedy's first move against a preference: episodes without one (0) do not count
+    assert sweeps.agreement(np.array([5, -5, 5, -5]), np.array([1.0, 1.0, 0.0, -2.0])) == pytest.approx(2 / 3)
+
+
+def test_plus_five_moves_the_camera_toward_the_camera_base_frame_s_positive_x() -> None:
+    """What sweep-toward rests on: the +5 move takes the camera to the side of the view where
+    the labels' camera-base x is positive (from every view of the ring), so objects with x > 0
+    lie on the side that +5 moves towards."""
+    env = small_env(setup="plain", num_envs=2)
+    _, labels = env.reset(seed=1)
+    for b, scene in enumerate(env.scenes()):
+        poses = scene.camera_poses()
+        view = int(labels["view"][b])
+        for obj in range(int(labels["count"][b])):
+            world = np.asarray(scene.objects[obj]["position_world"])
+            x = float(np.dot(world - poses[view, :3, 3], poses[view, :3, 0]))
+            assert x == pytest.approx(float(labels["object_position"][b][obj][0]), abs=1e-4)
+        for v in range(len(poses)):
+            step = poses[(v + 5) % len(poses), :3, 3] - poses[v, :3, 3]
+            assert float(np.dot(step, poses[v, :3, 0])) > 0.5
+
+
+def test_sweep_analysis_of_two_evaluations_of_one_checkpoint(tmp_path: Path, tiny_run: Path) -> None:
+    """With the same checkpoint evaluated twice, the other evaluation's hindsight is this one's,
+    so the shared sweep scores exactly the hindsight one; each policy's column is its own run."""
+    policies = ("static+5", "static-5", "sweep-toward", "greedy")
+    dirs = []
+    for name in ("a", "b"):
+        evaluate.evaluate(
+            evaluate.EvalArgs(checkpoint=str(tiny_run / "t" / "checkpoint.pt"), out=str(tmp_path / name), episodes=4,
+                              num_envs=2, policies=policies, trajectories=0, threads=1, progress=False,
+                              replicates=100, tau=math.inf)
+        )  # fmt: skip
+        dirs.append(tmp_path / name)
+    rows = sweeps.analyse(dirs)
+    success = sweeps.read_success(dirs[0] / "episodes.csv")
+    early = {p: evaluate.early_mean(success[p]) for p in policies}
+    plus, minus = early["static+5"], early["static-5"]
+    for row in rows:
+        assert row["static+5"] == pytest.approx(plus.mean())
+        assert row["static-5"] == pytest.approx(minus.mean() - plus.mean())
+        assert row["shared"] == pytest.approx(row["hindsight"])
+        assert row["hindsight"] == pytest.approx(np.maximum(plus, minus).mean() - plus.mean())
+        assert row["sweep-toward"] == pytest.approx(early["sweep-toward"].mean() - plus.mean())
+        assert "sweep-oracle" not in row
+    greedy = sweeps.read_first_moves(dirs[0] / "actions.csv", "greedy")
+    toward = sweeps.read_first_moves(dirs[0] / "actions.csv", "sweep-toward")
+    assert set(toward.tolist()) <= {5, -5} and len(toward) == 4
+    assert rows[0]["agrees sweep-toward"] == pytest.approx(np.mean(np.sign(greedy) == np.sign(toward)))
+    table = sweeps.format_rows(rows)
+    assert table.splitlines()[0].startswith("| eval | static+5 | static-5 | hindsight | shared | sweep-toward |")
+    evaluate.evaluate(
+        evaluate.EvalArgs(checkpoint=str(tiny_run / "t" / "checkpoint.pt"), out=str(tmp_path / "c"), episodes=4,
+                          num_envs=2, policies=("static+5", "greedy"), trajectories=0, threads=1, progress=False,
+                          replicates=100)
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="lacks the policies static-5"):
+        sweeps.analyse([dirs[0], tmp_path / "c"])
+    with pytest.raises(ValueError, match="at least two"):
+        sweeps.analyse(dirs[:1])
+
+
 def test_sweep_oracle_keeps_the_first_move_that_the_peeked_delta_prefers_of_plus_and_minus_five() -> None:
     """sweep-oracle: at the first frame, +5 or -5, whichever next frame gives the lower true δ
     (peeked by hand here), then the same move on every frame of the episode."""
@@ -674,6 +841,29 @@ def test_sweep_oracle_keeps_the_first_move_that_the_peeked_delta_prefers_of_plus
     with pytest.raises(ValueError, match="lacks"):
         lopsided = cs.BatchEnv(2, config=env.config, steps=3, actions=(-5, -2, -1, 0, 1, 2, 3), seed=3)
         evaluate.evaluate_policy(model, lopsided, "sweep-oracle", 1, 0, 0.1, CPU, False)
+
+
+def test_sweep_toward_keeps_the_first_move_toward_the_side_of_the_objects_enumerated_after_frame_one() -> None:
+    """sweep-toward: +5 where the objects the model enumerates after frame 1 lie right of the
+    view axis on balance (their summed camera-base x ≥ 0, or none), else -5; then that move on
+    every frame."""
+    preds = [np.array([[0, 1, 0.3, 1.5, 0.1], [2, 3, -0.1, 1.6, 0.1]]), np.array([[0, 1, -0.4, 1.5, 0.1]]),
+             np.zeros((0, 5)), np.array([[1, 1, 0.2, 1.5, 0.1], [2, 2, -0.2, 1.7, 0.1]])]  # fmt: skip
+    np.testing.assert_array_equal(evaluate.sweep_toward(preds, 6, 0), [6, 0, 6, 6])
+    torch.manual_seed(0)
+    env = small_env(num_envs=4)
+    config = tiny_small_config(env)
+    model = SceneModel(config)
+    run = evaluate.evaluate_policy(model, env, "sweep-toward", 1, 7, 0.1, CPU, False, keep_trajectories=4)
+    taken = run["actions"]
+    right, left = env.actions.index(5), env.actions.index(-5)
+    assert (taken == taken[:, :1]).all() and set(taken[:, 0].tolist()) <= {right, left}
+    first = [np.array(t["predicted"][0]).reshape(-1, 5) for t in run["trajectories"]]
+    assert any(len(p) for p in first)  # the untrained model enumerates something to lean on
+    np.testing.assert_array_equal(taken[:, 0], [left if p[:, 2].sum() < 0 else right for p in first])
+    with pytest.raises(ValueError, match="lacks"):
+        lopsided = cs.BatchEnv(2, config=env.config, steps=3, actions=(-5, -2, -1, 0, 1, 2, 3), seed=3)
+        evaluate.evaluate_policy(model, lopsided, "sweep-toward", 1, 0, 0.1, CPU, False)
 
 
 def test_pair_decoding_reports_pairs_above_the_presence_threshold() -> None:

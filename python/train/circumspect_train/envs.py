@@ -244,3 +244,60 @@ def peek_next_delta(
     if bootstrap:
         next_delta = next_delta - bootstrap * seen.q.max(dim=1).values
     return next_delta.view(env.n_actions, env.num_envs)
+
+
+def largest_moves(actions: tuple[int, ...] | tuple[tuple[int, int], ...], what: str) -> tuple[int, int]:
+    """The indices of +m and −m in a one-ring action set, m its largest move either way (the
+    moves a sweep makes); a clear error naming ``what`` for any other action set."""
+    moves = [a for a in actions if isinstance(a, int)]
+    reach = max((abs(a) for a in moves), default=0)
+    if len(moves) != len(actions) or reach not in moves or -reach not in moves:
+        raise ValueError(f"{what}: the action set {actions} lacks +{reach} or -{reach} (one ring's moves)")
+    return moves.index(reach), moves.index(-reach)
+
+
+def sweep_actions(reach: int, frames: int) -> tuple[int, ...]:
+    """The action set of a sweep twin (:func:`peek_sweeps`): +reach·k for k = 1..``frames``, then
+    −reach·k: from the current view, every view of the two sweeps' next ``frames`` frames."""
+    if reach < 1 or frames < 1:
+        raise ValueError(f"reach and frames must be at least 1, got {reach}, {frames}")
+    return tuple(sign * reach * k for sign in (1, -1) for k in range(1, frames + 1))
+
+
+@torch.no_grad()
+def peek_sweeps(
+    model: SceneModel,
+    twin: cs.BatchEnv,
+    state: ModelState,
+    previous_views: torch.Tensor | None,
+    visited: Visits | None,
+    rig: Rig | None,
+    device: torch.device,
+    screen_uv_visible_only: bool = False,
+) -> torch.Tensor:
+    """The mean δ over the K frames of a sweep of +m moves and of one of −m moves from here,
+    [2, B], with no gradient. ``twin`` is an env in the episode's state (reset with the same
+    seed: the same scenes, views and queries) whose actions are :func:`sweep_actions` (m, K):
+    its ``peek`` shows every frame of both sweeps at once, and the model steps through each
+    sweep from its current ``state``, both sweeps in one forward pass per frame (2·B rows)."""
+    config = model.config
+    frames = twin.n_actions // 2
+    peeks = [twin.peek(np.full(twin.num_envs, a, dtype=np.int64)) for a in range(twin.n_actions)]
+    sweep_state = state.repeat(2)
+    previous = [previous_views, previous_views]
+    seen = [visited, visited]
+    total = torch.zeros(2 * twin.num_envs, device=device)
+    for k in range(frames):
+        inputs, labs = [], []
+        for d in range(2):
+            obs, labels = peeks[d * frames + k]
+            seen[d] = visit(seen[d], labels, rig, obs)
+            inputs.append(frame_input(obs, labels, previous[d], rig, config.depth_scale_m, device, seen[d]))
+            labs.append(streams.frame_labels(labels, config.resolution, device))
+            if rig is not None:
+                previous[d] = torch.as_tensor(np.asarray(labels["view"]), device=device)
+        out, sweep_state = model.step(cat_frames(inputs), sweep_state)
+        lab = streams.cat_labels(labs)
+        heads = model.heads(out.embedding, lab.queries, out.pairs)
+        total += streams.delta(streams.stream_losses(heads, lab, screen_uv_visible_only))
+    return (total / frames).view(2, twin.num_envs)

@@ -2,9 +2,11 @@
 
 For each policy — ``random``, ``static+1``, ``static+2``, ``static+5``, ``greedy`` (argmax Q)
 and ``oracle`` (peek every action, take the one whose next frame gives the lowest true δ),
-and on request ``static±K`` for any move K of the action set and ``sweep-oracle`` (a bound on
+and on request ``static±K`` for any move K of the action set, ``sweep-oracle`` (a bound on
 what choosing a sweep's direction can buy: at the first move, the one of ±5 whose next frame
-gives the lower true δ, then that move on every frame) — every policy sees the same scenes,
+gives the lower true δ, then that move on every frame) and ``sweep-toward`` (a fixed rule:
+at the first move, ±5 toward the side of the objects the model enumerates after frame 1, then
+that move on every frame) — every policy sees the same scenes,
 from the same start views, with the same queries: episode ``e`` is the same for all of them.
 Scenes come from the ``test`` split (``val`` for choosing settings and checkpoints; neither is
 ever trained on). Batchnorm normalises with the statistics of the current frame's batch of
@@ -52,7 +54,16 @@ from tqdm import tqdm
 import circumspect as cs
 from circumspect_train import checkpoint, output_lock, stats, streams
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import BatchArgs, frame_input, make_env, peek_next_delta, pick_device, rig_for, visit
+from circumspect_train.envs import (
+    BatchArgs,
+    frame_input,
+    largest_moves,
+    make_env,
+    peek_next_delta,
+    pick_device,
+    rig_for,
+    visit,
+)
 from circumspect_train.geometry import Rig, Visits
 from circumspect_train.model import ModelState, SceneModel, StepOutput
 from circumspect_train.plots import plot_delta, plot_success, plot_trajectories
@@ -76,7 +87,8 @@ class EvalArgs(BatchArgs):
     """Output directory (episodes.csv, actions.csv, success.csv, streams.csv, eval.json and the plots)."""
     policies: tuple[str, ...] = POLICIES
     """Policies to evaluate (any of random, static+1, static+2, static+5, static±K, greedy, oracle,
-    and sweep-oracle, the one-step oracle's choice between ±5 at the first move kept all episode)."""
+    sweep-oracle, the one-step oracle's choice between ±5 at the first move kept all episode, and
+    sweep-toward, ±5 toward the side of the objects enumerated after frame 1 kept all episode)."""
     episodes: int = 512
     """Episodes per policy (rounded up to whole batches)."""
     split: str = "test"
@@ -149,13 +161,22 @@ def choose_actions(
         # keeps the move it picks at the first frame for the whole episode. Every action is
         # peeked, not just these two: the peek's batchnorm normalises over all of them, so the
         # two δ are exactly the ones the oracle compares.
-        reach = max(abs(a) for a in env.actions)
-        if reach not in env.actions or -reach not in env.actions:
-            raise ValueError(f"policy {policy}: the action set {env.actions} lacks +{reach} or -{reach}")
-        right, left = env.actions.index(reach), env.actions.index(-reach)
+        right, left = largest_moves(env.actions, f"policy {policy}")
         next_delta = peek_next_delta(model, env, state, views, visited, rig, device)
         return np.where((next_delta[right] <= next_delta[left]).cpu().numpy(), right, left)
-    raise ValueError(f"unknown policy {policy!r}; choose from {POLICIES}, sweep-oracle or static±K")
+    raise ValueError(f"unknown policy {policy!r}; choose from {POLICIES}, {', '.join(SWEEPS)} or static±K")
+
+
+SWEEPS = ("sweep-oracle", "sweep-toward")
+"""Policies that choose ±max at the first move and then make that move on every frame."""
+
+
+def sweep_toward(preds: list[np.ndarray], right: int, left: int) -> np.ndarray:
+    """``sweep-toward``'s first move per env: ``left`` where the objects the model enumerates
+    ([P_b, 5] rows of shape, colour, x, y, z in the camera-base frame) lie left of the view
+    axis on balance (summed x < 0), else ``right`` (+m takes the camera to its right, so toward
+    positive x; no object or a balance of 0 also takes +m)."""
+    return np.array([left if p[:, 2].sum() < 0 else right for p in preds], dtype=np.int64)
 
 
 @torch.no_grad()
@@ -230,8 +251,10 @@ def evaluate_policy(
                     traj["delta"].append(float(deltas[r * batch + b, i]))
             if i == steps - 1:
                 break
-            if policy == "sweep-oracle" and i > 0:
+            if policy in SWEEPS and i > 0:
                 actions = actions_taken[rows, 0]  # a sweep: the first move, every frame
+            elif policy == "sweep-toward":
+                actions = sweep_toward(preds, *largest_moves(env.actions, f"policy {policy}"))
             else:
                 actions = choose_actions(policy, out, env, model, state, views, visited, rig, rng, device)
             actions_taken[rows, i] = actions

@@ -18,7 +18,7 @@ import torch
 
 import circumspect as cs
 from circumspect_train import rl, streams
-from circumspect_train.envs import frame_input, peek_next_delta, visit
+from circumspect_train.envs import frame_input, largest_moves, peek_next_delta, peek_sweeps, visit
 from circumspect_train.geometry import Rig, Visits
 from circumspect_train.model import ModelState, QInputs, SceneModel, cat_q_inputs
 from circumspect_train.perception import DenseOutput, PairState, cat_states
@@ -58,6 +58,11 @@ class Episode(NamedTuple):
     """Their targets [N, A]: mean over actions of the next δ minus the action's next δ."""
     peek_inputs: QInputs | None = None
     """What the Q head read at the peeked frames (detached), with ``keep_peek_inputs``."""
+    sweep_q: torch.Tensor | None = None
+    """With sweep twins: Q of +m and −m at the first frame [B, 2], else None."""
+    sweep_targets: torch.Tensor | None = None
+    """Their targets [B, 2]: the two sweeps' mean δ (:func:`envs.peek_sweeps`), each below
+    their mean."""
 
 
 def peek_advantages(
@@ -96,6 +101,7 @@ def run_episode(
     screen_uv_visible_only: bool = False,
     keep_peek_inputs: bool = False,
     peek_bootstrap: float = 0.0,
+    twins: list[cs.BatchEnv] | None = None,
 ) -> Episode:
     """One ε-greedy episode of T frames over the env groups ``envs``, keeping the graph for
     backpropagation through time.
@@ -107,7 +113,9 @@ def run_episode(
     gains the time the model waited for envs, ``timer["env_busy"]`` the envs' own wall time.
     At the frames in ``peek_at`` every action of every env is also peeked
     (:func:`peek_advantages`, with ``peek_bootstrap`` as its γ), before the action is drawn;
-    with ``keep_peek_inputs`` the Q head's inputs there are kept too (for the Q replay).
+    with ``keep_peek_inputs`` the Q head's inputs there are kept too (for the Q replay). With
+    ``twins`` (one sweep twin per group, :func:`envs.peek_sweeps`), the first frame's ±m
+    moves also get sweep targets.
 
     Acting needs only s_i, the pair memory and Q per frame; the stream heads then run once on
     all T·B frames. Env b of group g is row g·(B / groups) + b.
@@ -127,6 +135,9 @@ def run_episode(
     peek_q: list[torch.Tensor] = []
     peek_targets: list[torch.Tensor] = []
     peek_inputs: list[QInputs] = []
+    sweep_q: list[torch.Tensor] = []
+    sweep_targets: list[torch.Tensor] = []
+    sweep_columns = list(largest_moves(envs[0].actions, "sweep twins")) if twins is not None else None
     for i in range(steps):
         group_s, group_labels, group_q, group_pairs, group_dense = [], [], [], [], []
         for g, env in enumerate(envs):
@@ -172,6 +183,16 @@ def run_episode(
                 if keep_peek_inputs:
                     peek_inputs.append(model.q_head.inputs(out.embedding, out.pairs, frame.lookahead))
                 timer["peek"] += time.perf_counter() - t0
+            if twins is not None and sweep_columns is not None and i == 0:
+                t0 = time.perf_counter()
+                state = states[g]
+                assert state is not None
+                swept = peek_sweeps(
+                    model, twins[g], state, previous_views[g], visited[g], rig, device, screen_uv_visible_only
+                )  # [2, B]
+                sweep_targets.append((swept.mean(dim=0, keepdim=True) - swept).T)
+                sweep_q.append(out.q[:, sweep_columns])
+                timer["peek"] += time.perf_counter() - t0
             actions = rl.epsilon_greedy(out.q, eps, action_rng)
             group_q.append(out.q.gather(1, actions.to(device)[:, None]).squeeze(1))
             if pool is not None:
@@ -209,6 +230,8 @@ def run_episode(
         torch.cat(peek_q) if peek_q else None,
         torch.cat(peek_targets) if peek_targets else None,
         cat_q_inputs(peek_inputs) if peek_inputs else None,
+        torch.cat(sweep_q) if sweep_q else None,
+        torch.cat(sweep_targets) if sweep_targets else None,
     )
 
 

@@ -37,10 +37,12 @@ from circumspect_train import checkpoint, output_lock, rl
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import (
     EnvArgs,
+    largest_moves,
     make_env,
     pick_device,
     rig_for,
     scene_seed,
+    sweep_actions,
 )
 from circumspect_train.model import ModelConfig, SceneModel, model_config
 from circumspect_train.rollout import Episode, q_target_correlation, run_episode, view_cache_hit_share
@@ -145,6 +147,12 @@ class Args(EnvArgs):
     """With ``q_target=peek``: each action's target also counts γ = this times the best Q of
     the state it leads to (the Q head's estimate, at the peeked frame, of what the following
     move gains there), so a view that sets up a good next move scores higher (0: one-step targets)."""
+    sweep_frames: int = 0
+    """With ``q_target=peek``: at the first decision of every episode, also regress Q of the
+    two largest moves (±m, ±5 by default) on how much lower than their mean the δ of a sweep of
+    that move is, averaged over its next this many frames (seen through a twin env's ``peek``,
+    no gradient): the greedy policy keeps its first move, so that move sets the direction of a
+    whole sweep, where a peek sees one frame (0: off)."""
     q_replay_updates: int = 0
     """With ``q_target=peek`` and the detached action-conditioned Q head: keep the peeked states
     of the last this many updates, and after each update take ``q_replay_steps`` more Adam
@@ -313,6 +321,12 @@ def _check_args(args: Args) -> None:
         raise ValueError(f"peek_bootstrap must be in [0, 1), got {args.peek_bootstrap}")
     if args.peek_window < 0:
         raise ValueError(f"peek_window must be >= 0 (0: every decision), got {args.peek_window}")
+    if not 0 <= args.sweep_frames <= args.steps - 1:
+        raise ValueError(f"sweep_frames must be in [0, steps - 1 = {args.steps - 1}], got {args.sweep_frames}")
+    if args.sweep_frames and (args.q_target != "peek" or args.source != "live"):
+        raise ValueError(
+            "sweep_frames peeks live twin envs beside the peek targets: it needs q_target=peek and source=live"
+        )
     if args.q_replay_updates < 0 or args.q_replay_steps < 1 or args.q_replay_batch < 1:
         raise ValueError(
             f"q_replay_updates must be >= 0 and q_replay_steps, q_replay_batch >= 1, got "
@@ -334,6 +348,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     update loop."""
     action_rng = _seed(args, ranks)
     envs = _build_envs(args)
+    twins = _sweep_twins(args, envs)
     model = SceneModel(_model_config(args, envs[0])).to(device)
     rig = rig_for(model.config, envs[0], device)
     w_exists = exists_weight(args, model.config)
@@ -371,10 +386,12 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         timer_before = dict(timer)
         eps = rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor)
         obs_labels = _reset_envs(args, ranks, envs, update, timer)
+        if twins is not None:  # the same seeds: the same scenes, start views and queries
+            _reset_envs(args, ranks, twins, update, timer)
         peek_at = peeked_frames(args, action_rng)
         episode = run_episode(
             net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
-            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap,
+            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap, twins,
         )  # fmt: skip
         losses = _losses(args, episode, w_exists, device)
         loss = losses.supervised + args.q_coef * losses.q
@@ -423,8 +440,9 @@ def _seed(args: Args, ranks: Rank) -> torch.Generator:
     return torch.Generator().manual_seed(args.seed * 1000 + ranks.rank)
 
 
-def _build_envs(args: Args) -> list[cs.BatchEnv]:
-    """The run's env groups (:func:`env_groups`), ``num_envs / groups`` envs each."""
+def _build_envs(args: Args, actions: tuple[int, ...] | None = None) -> list[cs.BatchEnv]:
+    """The run's env groups (:func:`env_groups`), ``num_envs / groups`` envs each; with
+    ``actions``, twins of them with that action set (``sweep_frames``)."""
     groups = env_groups(args)
     return [
         make_env(
@@ -439,9 +457,18 @@ def _build_envs(args: Args) -> list[cs.BatchEnv]:
             source=args.source,
             backend=args.backend,
             view_cache=args.view_cache,
+            **({} if actions is None else {"actions": actions}),
         )
         for _ in range(groups)
     ]
+
+
+def _sweep_twins(args: Args, envs: list[cs.BatchEnv]) -> list[cs.BatchEnv] | None:
+    """One sweep twin per env group (``sweep_frames``), else None."""
+    if not args.sweep_frames:
+        return None
+    right, _ = largest_moves(envs[0].actions, "sweep_frames")
+    return _build_envs(args, sweep_actions(int(envs[0].actions[right]), args.sweep_frames))
 
 
 def _model_config(args: Args, env: cs.BatchEnv) -> ModelConfig:
@@ -649,6 +676,8 @@ def _losses(args: Args, episode: Episode, w_exists: float, device: torch.device)
             q_loss = deltas.new_zeros(())
         else:
             q_loss = rl.q_loss(episode.peek_q, episode.peek_targets)
+        if episode.sweep_q is not None and episode.sweep_targets is not None:
+            q_loss = q_loss + rl.q_loss(episode.sweep_q, episode.sweep_targets)
     elif args.q_target == "advantage":
         q_loss = rl.q_loss(episode.q_taken, rl.advantage_targets(returns))
     else:
