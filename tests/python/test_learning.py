@@ -795,7 +795,9 @@ def test_sweep_analysis_of_two_evaluations_of_one_checkpoint(tmp_path: Path, tin
         assert row["static-5"] == pytest.approx(minus.mean() - plus.mean())
         assert row["shared"] == pytest.approx(row["hindsight"])
         assert row["hindsight"] == pytest.approx(np.maximum(plus, minus).mean() - plus.mean())
-        assert row["sweep-toward"] == pytest.approx(early["sweep-toward"].mean() - plus.mean())
+        hand = stats.cluster_bootstrap(early["sweep-toward"], plus, np.array([0, 0, 1, 1]))
+        assert row["sweep-toward"] == pytest.approx((hand.mean, hand.low, hand.high))
+        assert row["sweep-toward"][0] == pytest.approx(early["sweep-toward"].mean() - plus.mean())
         assert "sweep-oracle" not in row
     greedy = sweeps.read_first_moves(dirs[0] / "actions.csv", "greedy")
     toward = sweeps.read_first_moves(dirs[0] / "actions.csv", "sweep-toward")
@@ -803,6 +805,12 @@ def test_sweep_analysis_of_two_evaluations_of_one_checkpoint(tmp_path: Path, tin
     assert rows[0]["agrees sweep-toward"] == pytest.approx(np.mean(np.sign(greedy) == np.sign(toward)))
     table = sweeps.format_rows(rows)
     assert table.splitlines()[0].startswith("| eval | static+5 | static-5 | hindsight | shared | sweep-toward |")
+    # --seeds: the evaluations as training seeds; each policy's mean over them against static +5
+    by_policy = {r["dir"]: r for r in sweeps.pooled(dirs)}
+    assert list(by_policy) == list(policies)
+    assert by_policy["static+5"]["S"] == pytest.approx(plus.mean())
+    mean, low, high = by_policy["greedy"]["− static+5"]
+    assert mean == pytest.approx(early["greedy"].mean() - plus.mean()) and low <= mean <= high
     evaluate.evaluate(
         evaluate.EvalArgs(checkpoint=str(tiny_run / "t" / "checkpoint.pt"), out=str(tmp_path / "c"), episodes=4,
                           num_envs=2, policies=("static+5", "greedy"), trajectories=0, threads=1, progress=False,

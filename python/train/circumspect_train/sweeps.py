@@ -18,8 +18,16 @@ choosing each episode's sweep:
 - ``sweep-oracle``, ``sweep-toward`` and ``greedy``: those policies' own runs;
 
 and how often the greedy policy's first move is the hindsight, the shared and sweep-toward's
-one. It runs no policy and trains nothing (``circumspect-eval`` does); it reads
-``episodes.csv``, ``actions.csv`` and ``eval.json``.
+one. The policies' differences come with 95 % intervals of a bootstrap that resamples the
+evaluation's batches (as ``circumspect-eval``'s comparisons do).
+
+With ``--seeds`` the directories are instead one setup's training seeds, each evaluated on
+its own episodes (as ``circumspect-experiment`` does, ``--seed`` k − 1 for training seed k):
+it prints every policy's difference from static +5 over the seeds, with the experiment's
+bootstrap over seeds and then batches.
+
+It runs no policy and trains nothing (``circumspect-eval`` does); it reads ``episodes.csv``,
+``actions.csv`` and ``eval.json``.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from circumspect_train import stats
 from circumspect_train.cli import run_cli
 from circumspect_train.evaluate import early_mean
 
@@ -87,6 +96,11 @@ def agreement(moves: np.ndarray, prefer: np.ndarray) -> float:
     return float((np.sign(moves[keep]) == np.sign(prefer[keep])).mean()) if keep.any() else float("nan")
 
 
+def _batches(meta: dict[str, Any]) -> np.ndarray:
+    """[N] the batch (bootstrap cluster) of every episode of an evaluation."""
+    return np.arange(meta["episodes"]) // max(2, min(meta["args"]["num_envs"], meta["episodes"]))
+
+
 def analyse(dirs: list[Path]) -> list[dict[str, Any]]:
     """One row per evaluation directory (see the module doc)."""
     if len(dirs) < 2:
@@ -116,7 +130,9 @@ def analyse(dirs: list[Path]) -> list[dict[str, Any]]:
             "hindsight": float(np.maximum(plus[k], minus[k]).mean() - base),
             "shared": float(sweep_by(shared[k], plus[k], minus[k]).mean() - base),
         }
-        row |= {p: float(early_mean(success[k][p]).mean() - base) for p in (*optional, "greedy")}
+        for p in (*optional, "greedy"):
+            c = stats.cluster_bootstrap(early_mean(success[k][p]), plus[k], _batches(metas[k]))
+            row[p] = (c.mean, c.low, c.high)
         row["agrees hindsight"] = agreement(greedy, plus[k] - minus[k])
         row["agrees shared"] = agreement(greedy, shared[k])
         if "sweep-toward" in optional:
@@ -125,18 +141,46 @@ def analyse(dirs: list[Path]) -> list[dict[str, Any]]:
     return rows
 
 
-def format_rows(rows: list[dict[str, Any]]) -> str:
-    """A Markdown table of :func:`analyse`'s rows: static +5's S, the others' differences from
-    it, and greedy's agreement shares in per cent."""
+def pooled(dirs: list[Path]) -> list[dict[str, Any]]:
+    """``--seeds``: one row per policy of the evaluations (one per training seed, each on its
+    own episodes): its mean S over frames 2–6 and seeds, and its difference from static +5
+    with the experiment's hierarchical bootstrap (2,000 replicates)."""
+    metas = [json.loads((d / "eval.json").read_text()) for d in dirs]
+    for d, m in zip(dirs, metas, strict=True):
+        if m["setup"] != metas[0]["setup"] or PLUS not in m["policies"]:
+            raise ValueError(f"{d}: every evaluation must be of {metas[0]['setup']} and include {PLUS}")
+    success = [read_success(d / "episodes.csv") for d in dirs]
+    policies = [p for p in success[0] if all(p in s for s in success)]
+    plus = [early_mean(s[PLUS]) for s in success]
+    clusters = [_batches(m) for m in metas]
+    rows = []
+    for p in policies:
+        early = [early_mean(s[p]) for s in success]
+        row: dict[str, Any] = {"dir": p, "S": float(np.mean([e.mean() for e in early]))}
+        if p != PLUS:
+            c = stats.hierarchical_bootstrap(early, plus, clusters, replicates=2000)
+            row[f"− {PLUS}"] = (c.mean, c.low, c.high)
+        rows.append(row)
+    return rows
 
-    def cell(name: str, value: float) -> str:
+
+def format_rows(rows: list[dict[str, Any]]) -> str:
+    """A Markdown table of :func:`analyse`'s (or :func:`pooled`'s) rows: static +5's S, the
+    others' differences from it (with intervals where computed), and greedy's agreement
+    shares in per cent."""
+
+    def cell(name: str, value: Any) -> str:
+        if value is None:
+            return ""
+        if isinstance(value, tuple):
+            return f"{value[0]:+.3f} [{value[1]:+.3f}, {value[2]:+.3f}]"
         if name.startswith("agrees"):
             return f"{100 * value:.0f} %"
-        return f"{value:.3f}" if name == "static+5" else f"{value:+.3f}"
+        return f"{value:.3f}" if name in ("static+5", "S") else f"{value:+.3f}"
 
-    columns = [c for c in rows[0] if c != "dir"]
+    columns = list(dict.fromkeys(c for r in rows for c in r if c != "dir"))
     lines = ["| eval | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]
-    lines += ["| " + r["dir"] + " | " + " | ".join(cell(c, r[c]) for c in columns) + " |" for r in rows]
+    lines += ["| " + r["dir"] + " | " + " | ".join(cell(c, r.get(c)) for c in columns) + " |" for r in rows]
     return "\n".join(lines)
 
 
@@ -151,8 +195,14 @@ def main(argv: list[str] | None = None) -> None:
         "episodes (each with at least --policies static+5 static-5 greedy).",
     )
     parser.add_argument("dirs", nargs="+", type=Path, help="circumspect-eval --out directories")
+    parser.add_argument(
+        "--seeds",
+        action="store_true",
+        help="the directories are one setup's training seeds, each evaluated on its own episodes: print "
+        "every policy's difference from static +5 over them (a bootstrap over seeds, then batches)",
+    )
     args = parser.parse_args(argv)
-    print(run_cli(lambda: format_rows(analyse(args.dirs))))
+    print(run_cli(lambda: format_rows(pooled(args.dirs) if args.seeds else analyse(args.dirs))))
 
 
 if __name__ == "__main__":
