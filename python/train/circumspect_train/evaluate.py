@@ -355,6 +355,22 @@ def write_results(results: dict[str, Any], per_episode: dict[str, dict[str, np.n
     (out_dir / "eval.json").write_text(json.dumps(results, indent=2))
 
 
+def read_episodes(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """``episodes.csv`` (:func:`write_results`) → {policy: {"success": [N, T], "delta": [N, T]}}."""
+    rows: dict[str, dict[int, dict[int, tuple[float, float]]]] = {}
+    with path.open() as fh:
+        for row in csv.DictReader(fh):
+            rows.setdefault(row["policy"], {}).setdefault(int(row["episode"]), {})[int(row["frame"])] = (
+                float(row["success"]),
+                float(row["delta"]),
+            )
+    out = {}
+    for policy, episodes in rows.items():
+        table = np.array([[episodes[e][f] for f in sorted(episodes[e])] for e in sorted(episodes)])
+        out[policy] = {"success": table[..., 0], "delta": table[..., 1]}
+    return out
+
+
 def _nanmean(values: np.ndarray) -> list[float]:
     with np.errstate(all="ignore"):
         means = np.nanmean(values, axis=0) if np.isfinite(values).any() else values[0] * np.nan

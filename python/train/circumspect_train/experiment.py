@@ -19,7 +19,6 @@ test split.
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -31,7 +30,7 @@ import numpy as np
 from circumspect_train import stats
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import EnvArgs
-from circumspect_train.evaluate import BASELINES, POLICIES, EvalArgs, early_mean, evaluate
+from circumspect_train.evaluate import BASELINES, POLICIES, EvalArgs, early_mean, evaluate, read_episodes
 from circumspect_train.plots import plot_delta, plot_success
 from circumspect_train.train import Args, run_name, train
 
@@ -60,22 +59,6 @@ class ExperimentArgs(EnvArgs):
     """Bootstrap replicates."""
     progress: bool = True
     """Show progress bars."""
-
-
-def _read_episodes(path: Path) -> dict[str, dict[str, np.ndarray]]:
-    """episodes.csv → {policy: {"success": [N, T], "delta": [N, T]}}."""
-    rows: dict[str, dict[int, dict[int, tuple[float, float]]]] = {}
-    with path.open() as fh:
-        for row in csv.DictReader(fh):
-            rows.setdefault(row["policy"], {}).setdefault(int(row["episode"]), {})[int(row["frame"])] = (
-                float(row["success"]),
-                float(row["delta"]),
-            )
-    out = {}
-    for policy, episodes in rows.items():
-        table = np.array([[episodes[e][f] for f in sorted(episodes[e])] for e in sorted(episodes)])
-        out[policy] = {"success": table[..., 0], "delta": table[..., 1]}
-    return out
 
 
 def combine(per_seed: list[dict[str, dict[str, np.ndarray]]], num_envs: int, replicates: int) -> dict[str, Any]:
@@ -168,7 +151,7 @@ def run_experiment(args: ExperimentArgs) -> dict[str, Any]:
                     title=f"{setup} setup, seed {seed}, test split",
                 )
             )  # fmt: skip
-            per_seed.append(_read_episodes(seed_dir / "episodes.csv"))
+            per_seed.append(read_episodes(seed_dir / "episodes.csv"))
         summary = combine(per_seed, num_envs, args.replicates)
         summary["train_episodes_per_s"] = train_rates
         result["setups"][setup] = summary

@@ -137,7 +137,7 @@ def run_episode(
     peek_inputs: list[QInputs] = []
     sweep_q: list[torch.Tensor] = []
     sweep_targets: list[torch.Tensor] = []
-    sweep_columns = list(largest_moves(envs[0].actions, "sweep twins")) if twins is not None else None
+    sweep_columns = list(largest_moves(envs[0].actions, "sweep twins")) if twins is not None else []
     for i in range(steps):
         group_s, group_labels, group_q, group_pairs, group_dense = [], [], [], [], []
         for g, env in enumerate(envs):
@@ -183,7 +183,7 @@ def run_episode(
                 if keep_peek_inputs:
                     peek_inputs.append(model.q_head.inputs(out.embedding, out.pairs, frame.lookahead))
                 timer["peek"] += time.perf_counter() - t0
-            if twins is not None and sweep_columns is not None and i == 0:
+            if twins is not None and i == 0:
                 t0 = time.perf_counter()
                 state = states[g]
                 assert state is not None

@@ -42,7 +42,7 @@ import numpy as np
 
 from circumspect_train import stats
 from circumspect_train.cli import run_cli
-from circumspect_train.evaluate import early_mean
+from circumspect_train.evaluate import early_mean, read_episodes
 
 PLUS, MINUS = "static+5", "static-5"
 """The two sweeps compared."""
@@ -53,17 +53,7 @@ OPTIONAL = ("sweep-oracle", "sweep-toward")
 
 def read_success(path: Path) -> dict[str, np.ndarray]:
     """``episodes.csv`` → {policy: [episodes, frames] success}."""
-    rows: dict[str, dict[tuple[int, int], float]] = {}
-    with path.open(newline="") as fh:
-        for r in csv.DictReader(fh):
-            rows.setdefault(r["policy"], {})[(int(r["episode"]), int(r["frame"]))] = float(r["success"])
-    out = {}
-    for policy, cells in rows.items():
-        arr = np.full((1 + max(e for e, _ in cells), max(f for _, f in cells)), np.nan)
-        for (e, f), v in cells.items():
-            arr[e, f - 1] = v
-        out[policy] = arr
-    return out
+    return {policy: table["success"] for policy, table in read_episodes(path).items()}
 
 
 def read_first_moves(path: Path, policy: str) -> np.ndarray:
