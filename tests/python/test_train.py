@@ -454,6 +454,8 @@ def test_train_then_eval_smoke(tmp_path: Path) -> None:
     assert (np.diff(values.reshape(6, 4, STEPS), axis=1) >= -1e-9).all()
     results = json.loads((out / "eval.json").read_text())
     assert results["episodes"] == 2
+    # The default training keeps a running average of the weights, and evaluation uses it.
+    assert results["weights"] == "average" and "weights: their running average, after 2 updates" in proc.stdout
     for k, (policy, res) in enumerate(results["policies"].items()):
         assert policy == policies[k]
         # success.csv is eval.json's S per τ (4 decimals); at τ = 0.1 (--tau) it is the S reported
@@ -522,6 +524,46 @@ def test_resume_continues_the_same_run(tmp_path: Path) -> None:
     again = train(tiny_args(tmp_path, run_name="resumed", updates=1))
     assert len(list(again.glob("events.out.tfevents.*"))) == 1
     assert [json.loads(line)["update"] for line in (again / "metrics.jsonl").read_text().splitlines()] == [1]
+
+
+def test_the_weight_average_follows_the_trained_weights_and_changes_nothing_else(tmp_path: Path) -> None:
+    from circumspect_train.evaluate import load_trained
+
+    torch.set_num_threads(1)
+    plain = checkpoint.load(train(tiny_args(tmp_path, run_name="plain", updates=3, ema_decay=0.0)) / "checkpoint.pt")
+    two_dir = train(tiny_args(tmp_path, run_name="two", updates=2, ema_decay=0.9))
+    two = checkpoint.load(two_dir / "checkpoint.pt")
+    three_path = train(tiny_args(tmp_path, run_name="three", updates=3, ema_decay=0.9)) / "checkpoint.pt"
+    three = checkpoint.load(three_path)
+    assert not checkpoint.has_average(plain) and three["average"]["steps"] == 3
+    # Training acts and learns with its own weights: the run is the same with or without the average.
+    for key, value in plain["model"].items():
+        assert torch.equal(three["model"][key], value), key
+    # Third update: w̄3 = d·w̄2 + (1 − d)·w3 with d = min(0.9, (1 + 2) / (10 + 2)) = 0.25.
+    moved = 0
+    for key, live in three["model"].items():
+        averaged = three["average"]["model"][key]
+        if live.is_floating_point():
+            expected = 0.25 * two["average"]["model"][key] + 0.75 * live
+            torch.testing.assert_close(averaged, expected, rtol=0, atol=1e-6, msg=key)
+            moved += int(not torch.equal(averaged, live))
+        else:
+            assert torch.equal(averaged, live), key
+    assert moved > 10
+    # A resumed run continues the average bit for bit; one without an average cannot start one.
+    resumed_dir = train(tiny_args(tmp_path, run_name="two", updates=3, ema_decay=0.9, resume=True))
+    resumed = checkpoint.load(resumed_dir / "checkpoint.pt")
+    for key, value in three["average"]["model"].items():
+        assert torch.equal(resumed["average"]["model"][key], value), key
+    with pytest.raises(checkpoint.CheckpointError, match="no weight average"):
+        train(tiny_args(tmp_path, run_name="plain", updates=4, ema_decay=0.9, resume=True))
+    # Evaluation loads the average, or with last_weights the last update's weights.
+    for last, wanted in ((False, three["average"]["model"]), (True, three["model"])):
+        model, _ = load_trained(three_path, torch.device("cpu"), last_weights=last)
+        for key, value in model.state_dict().items():
+            assert torch.equal(value, wanted[key]), key
+    with pytest.raises(ValueError, match="ema_decay"):
+        train(tiny_args(tmp_path, run_name="bad", updates=1, ema_decay=1.0))
 
 
 def test_the_q_replay_steps_the_q_head_alone_and_resumes_bit_for_bit(tmp_path: Path) -> None:

@@ -31,8 +31,10 @@ def save(
     config: ModelConfig,
     optimizer: torch.optim.Optimizer | None,
     state: dict[str, Any],
+    average: dict[str, Any] | None = None,
 ) -> None:
-    """Write ``model`` (+ its config), ``optimizer`` and the run ``state`` to ``path`` atomically."""
+    """Write ``model`` (+ its config), ``optimizer``, the run ``state`` and the weight
+    ``average`` (:meth:`averaging.WeightAverage.state`, or None) to ``path`` atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "format_version": FORMAT_VERSION,
@@ -40,6 +42,7 @@ def save(
         "model": model.state_dict(),
         "optimizer": None if optimizer is None else optimizer.state_dict(),
         "state": state,
+        "average": average,
     }
     tmp = path.with_name(path.name + ".tmp")
     try:
@@ -73,10 +76,18 @@ def model_config_of(payload: dict[str, Any]) -> ModelConfig:
     return config_from_dict(payload["model_config"])
 
 
-def load_model_state(model: nn.Module, payload: dict[str, Any], path: Path) -> None:
-    """Load the checkpoint's weights into ``model``; :class:`CheckpointError` if they do not fit."""
+def has_average(payload: dict[str, Any]) -> bool:
+    """Whether the checkpoint holds a running average of the weights (``--ema-decay`` > 0)."""
+    return payload.get("average") is not None
+
+
+def load_model_state(model: nn.Module, payload: dict[str, Any], path: Path, averaged: bool = False) -> None:
+    """Load the checkpoint's weights into ``model``: the last update's, or with ``averaged``
+    their running average where the checkpoint has one (:func:`has_average`; else the last
+    update's); :class:`CheckpointError` if they do not fit."""
     expected = model.state_dict()
-    given: dict[str, torch.Tensor] = payload["model"]
+    source = payload["average"] if averaged and has_average(payload) else payload
+    given: dict[str, torch.Tensor] = source["model"]
     for key in expected:
         if key not in given:
             raise CheckpointError(f"checkpoint {path} does not fit the model: key {key!r} is missing")

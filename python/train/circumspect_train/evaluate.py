@@ -120,6 +120,9 @@ class EvalArgs(BatchArgs):
     and revisits are copied, not rendered again. 0 renders every frame."""
     device: str = "auto"
     """``auto`` (CUDA if available), ``cpu`` or ``cuda[:N]``."""
+    last_weights: bool = False
+    """Evaluate the last update's weights, not their running average (a checkpoint trained
+    with ``--ema-decay 0`` holds only those)."""
     title: str | None = None
     """Plot title; default names the setup."""
     progress: bool = True
@@ -416,6 +419,9 @@ def format_table(results: dict[str, Any]) -> str:
     steps = results["steps"]
     head = f"{'policy':<10}" + "".join(f"{i + 1:>6}" for i in range(steps)) + "   2-6"
     lines = []
+    if "weights" in results:
+        which = "their running average" if results["weights"] == "average" else "the last update's"
+        lines.append(f"weights: {which}, after {results['trained_updates']} updates")
     for key, caption in (("success_rate", "success rate S (tau = 0.1 m)"), ("delta", "mean δ (sum of stream losses)")):
         lines += [f"{caption}, after each frame:", head]
         early = "success_early" if key == "success_rate" else "delta_early"
@@ -446,11 +452,13 @@ def evaluate(args: EvalArgs) -> dict[str, Any]:
         return _evaluate(args)
 
 
-def load_trained(path: Path, device: torch.device) -> tuple[SceneModel, dict[str, Any]]:
-    """The model of a ``circumspect-train`` checkpoint, on ``device``, and the checkpoint."""
+def load_trained(path: Path, device: torch.device, last_weights: bool = False) -> tuple[SceneModel, dict[str, Any]]:
+    """The model of a ``circumspect-train`` checkpoint, on ``device``, and the checkpoint: with
+    the running average of its weights where it has one (``--ema-decay``), unless
+    ``last_weights``, else the last update's."""
     payload = checkpoint.load(path, map_location=device)
     model = SceneModel(checkpoint.model_config_of(payload)).to(device)
-    checkpoint.load_model_state(model, payload, path)
+    checkpoint.load_model_state(model, payload, path, averaged=not last_weights)
     return model, payload
 
 
@@ -488,7 +496,7 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
     torch.set_num_threads(args.threads)
     device = pick_device(args.device)
     ckpt_path = Path(args.checkpoint)
-    model, payload = load_trained(ckpt_path, device)
+    model, payload = load_trained(ckpt_path, device, args.last_weights)
     setup = args.setup or payload["state"]["args"]["setup"]
     num_envs = max(2, min(args.num_envs, args.episodes))
     rounds = -(-args.episodes // num_envs)
@@ -499,6 +507,7 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
     results: dict[str, Any] = {
         "checkpoint": str(ckpt_path),
         "trained_updates": payload["state"]["update"],
+        "weights": "last" if args.last_weights or not checkpoint.has_average(payload) else "average",
         "setup": setup,
         "split": args.split,
         "episodes": rounds * num_envs,

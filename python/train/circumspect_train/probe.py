@@ -67,6 +67,9 @@ class ProbeArgs(BatchArgs):
     """Learning rate of the fitted heads."""
     seed: int = 0
     """Seed of the scene sequences, the behaviour and the fitting."""
+    last_weights: bool = False
+    """Probe the last update's weights, not their running average (a checkpoint trained with
+    ``--ema-decay 0`` holds only those)."""
     device: str = "auto"
     """``auto`` (CUDA if available), ``cpu`` or ``cuda[:N]``."""
     progress: bool = True
@@ -197,7 +200,7 @@ def probe(args: ProbeArgs) -> dict[str, Any]:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     device = pick_device(args.device)
-    model, payload = load_trained(Path(args.checkpoint), device)
+    model, payload = load_trained(Path(args.checkpoint), device, args.last_weights)
     setup = payload["state"]["args"]["setup"]
     num_envs = max(2, args.num_envs)
 

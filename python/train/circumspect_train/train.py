@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 import circumspect as cs
 from circumspect_train import checkpoint, output_lock, rl
+from circumspect_train.averaging import WeightAverage
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import (
     EnvArgs,
@@ -127,6 +128,11 @@ class Args(EnvArgs):
     """Adam learning rate of the Q head."""
     max_grad_norm: float = 20.0
     """Gradient norm clip."""
+    ema_decay: float = 0.95
+    """Keep a running average of the weights, w̄ ← d_t·w̄ + (1 − d_t)·w after update t with
+    d_t = min(ema_decay, (1 + t)/(10 + t)) (averaging.py), in the checkpoint beside the last
+    update's weights; ``circumspect-eval`` evaluates the average. Training acts and learns
+    with its own weights either way (0: off, the paper's last weights)."""
     gamma: float = 0.9
     """Discount of the Monte-Carlo returns (``q_target`` mc and advantage)."""
     q_target: str = "peek"
@@ -305,6 +311,8 @@ def _check_args(args: Args) -> None:
     """Reject arguments no run can start with."""
     if args.num_envs < 2:
         raise ValueError("num_envs must be at least 2 (batchnorm over the batch of envs)")
+    if not 0.0 <= args.ema_decay < 1.0:
+        raise ValueError(f"ema_decay must be in [0, 1) (0: no weight average), got {args.ema_decay}")
     if args.updates < 1:
         raise ValueError(f"updates must be at least 1, got {args.updates}")
     groups = env_groups(args)
@@ -354,7 +362,10 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     w_exists = exists_weight(args, model.config)
     optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr)
     replay = _q_replay(args, model)
-    start_update = _resume(args, ranks, run_dir, device, model, optimizer, action_rng, replay) if args.resume else 0
+    average = WeightAverage(model, args.ema_decay) if args.ema_decay else None
+    start_update = (
+        _resume(args, ranks, run_dir, device, model, optimizer, action_rng, replay, average) if args.resume else 0
+    )
     if args.source != "live":
         for _ in range(start_update):  # a resumed run continues after the scenes it has seen
             envs[0].reset()
@@ -364,7 +375,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     run_log = _open_run_dir(args, run_dir, start_update) if ranks.is_main else None
 
     def save(update: int) -> None:
-        _save_checkpoint(args, ranks, run_dir, model, optimizer, action_rng, update, replay)
+        _save_checkpoint(args, ranks, run_dir, model, optimizer, action_rng, update, replay, average)
 
     timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0, "total": 0.0}
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="env") if len(envs) > 1 else None
@@ -401,6 +412,8 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         optimizer.step()
         if replay is not None:
             _replay_q(args, ranks, model, optimizer, replay, episode, update, device)
+        if average is not None:
+            average.update(model)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         dt = time.perf_counter() - t_update
@@ -487,10 +500,11 @@ def _resume(
     optimizer: torch.optim.Optimizer,
     action_rng: torch.Generator,
     replay: rl.QReplay | None = None,
+    average: WeightAverage | None = None,
 ) -> int:
-    """Load the run's checkpoint into the model, the optimizer, every RNG and the Q replay
-    (this rank's states; the last saved rank's where the checkpoint has fewer); returns its
-    update."""
+    """Load the run's checkpoint into the model, the optimizer, every RNG, the Q replay (this
+    rank's states; the last saved rank's where the checkpoint has fewer) and the weight
+    average; returns its update."""
     ckpt_path = run_dir / "checkpoint.pt"
     payload = checkpoint.load(ckpt_path, map_location=device)
     checkpoint.load_model_state(model, payload, ckpt_path)
@@ -500,6 +514,13 @@ def _resume(
     if replay is not None:
         kept = payload["state"].get("q_replay") or [[]]
         replay.load(kept[min(ranks.rank, len(kept) - 1)])
+    if average is not None:
+        if not checkpoint.has_average(payload):
+            raise checkpoint.CheckpointError(
+                f"{ckpt_path} holds no weight average to continue: resume with the run's own --ema-decay "
+                f"({payload['state']['args'].get('ema_decay', 0.0)})"
+            )
+        average.load(payload["average"])
     if ranks.is_main:
         print(f"resuming {run_dir} at update {start_update} of {args.updates}", file=sys.stderr, flush=True)
     return start_update
@@ -553,9 +574,10 @@ def _save_checkpoint(
     action_rng: torch.Generator,
     update: int,
     replay: rl.QReplay | None = None,
+    average: WeightAverage | None = None,
 ) -> None:
     """Write the checkpoint after ``update`` updates, with every rank's RNG states and Q
-    replay (a collective: every rank calls it; the main rank writes)."""
+    replay and the weight average (a collective: every rank calls it; the main rank writes)."""
     states: list[Any] = [(rng_states(action_rng), None if replay is None else replay.state())]
     if ranks.world_size > 1:
         gathered: list[Any] = [None] * ranks.world_size
@@ -573,7 +595,8 @@ def _save_checkpoint(
             "args": asdict(args),
             "world_size": ranks.world_size,
         }
-        checkpoint.save(run_dir / "checkpoint.pt", model, model.config, optimizer, state)
+        kept = None if average is None else average.state()
+        checkpoint.save(run_dir / "checkpoint.pt", model, model.config, optimizer, state, kept)
 
 
 def _reset_envs(
