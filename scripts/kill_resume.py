@@ -245,6 +245,7 @@ def compare_runs(ref: Path, other: Path, updates: int) -> dict[str, Any]:
     summary_b = json.loads((other / "train_summary.json").read_text())
     param_diffs: list[tuple[str, float]] = []
     tensor_diff(ca["model"], cb["model"], "model", param_diffs)
+    tensor_diff(ca.get("average"), cb.get("average"), "average", param_diffs)  # the running average of the weights
     optim_diffs: list[tuple[str, float]] = []
     tensor_diff(ca["optimizer"], cb["optimizer"], "optimizer", optim_diffs)
     ma, mb = metrics_of(ref), metrics_of(other)

@@ -717,11 +717,7 @@ def test_evaluation_writes_paired_raw_results(tmp_path: Path, tiny_run: Path) ->
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # Every policy's rows are what it scores when run again on the same episodes (the random
     # policy's: the mean of its three seeds), and eval.json's per-frame means are their means.
-    from circumspect_train import checkpoint
-
-    payload = checkpoint.load(runs / "t" / "checkpoint.pt")
-    model = SceneModel(checkpoint.model_config_of(payload))
-    checkpoint.load_model_state(model, payload, runs / "t" / "checkpoint.pt")
+    model, _ = evaluate.load_trained(runs / "t" / "checkpoint.pt", CPU)  # the weights the eval used
     eval_env = make_env(setup="plain", num_envs=2, steps=3, resolution=32, min_objects=3, max_objects=6, seed=0,
                         split="test")  # fmt: skip
     deltas = []

@@ -34,7 +34,7 @@ from mcap.decoder import DecoderFactory as McapDecoderFactory  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from mcap_protobuf.decoder import DecoderFactory  # noqa: E402
 
-from circumspect_train import checkpoint, cli, evaluate  # noqa: E402
+from circumspect_train import cli, evaluate  # noqa: E402
 from circumspect_train.envs import make_env  # noqa: E402
 from circumspect_train.model import SceneModel  # noqa: E402
 from circumspect_train.train import Args, train  # noqa: E402
@@ -169,6 +169,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             num_envs=2,
             steps=STEPS,
             updates=2,
+            ema_decay=0.0,  # the last weights: after 2 updates they score S > 0 in some frame, their average in none
             threads=1,
             progress=False,
             cnn_channels=(4, 4, 8, 8, 8),
@@ -331,9 +332,7 @@ def test_predictions_are_the_policys_answers_moved_into_the_world(
 ) -> None:
     """The same policies run again here on the same episodes give the same camera-base answers;
     the recording holds them moved by each view's camera-base pose."""
-    payload = checkpoint.load(recorded["checkpoint"])
-    model = SceneModel(checkpoint.model_config_of(payload))
-    checkpoint.load_model_state(model, payload, recorded["checkpoint"])
+    model, payload = evaluate.load_trained(Path(recorded["checkpoint"]), torch.device("cpu"))  # as the eval did
     train_args = payload["state"]["args"]
     env = make_env(
         setup=SETUP, num_envs=NUM_ENVS, steps=STEPS, resolution=RESOLUTION, min_objects=train_args["min_objects"],
