@@ -358,6 +358,17 @@ def write_results(results: dict[str, Any], per_episode: dict[str, dict[str, np.n
     (out_dir / "eval.json").write_text(json.dumps(results, indent=2))
 
 
+def batch_size(num_envs: int, episodes: int) -> int:
+    """Envs per batch of an evaluation of ``episodes`` episodes asked to run ``num_envs`` at a
+    time: at most ``episodes``, and at least 2 (batchnorm)."""
+    return max(2, min(num_envs, episodes))
+
+
+def episode_batches(episodes: int, batch: int) -> np.ndarray:
+    """[episodes] the batch (bootstrap cluster) of every episode, run ``batch`` at a time."""
+    return np.arange(episodes) // batch
+
+
 def read_episodes(path: Path) -> dict[str, dict[str, np.ndarray]]:
     """``episodes.csv`` (:func:`write_results`) → {policy: {"success": [N, T], "delta": [N, T]}}."""
     rows: dict[str, dict[int, dict[int, tuple[float, float]]]] = {}
@@ -498,12 +509,12 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
     ckpt_path = Path(args.checkpoint)
     model, payload = load_trained(ckpt_path, device, args.last_weights)
     setup = args.setup or payload["state"]["args"]["setup"]
-    num_envs = max(2, min(args.num_envs, args.episodes))
+    num_envs = batch_size(args.num_envs, args.episodes)
     rounds = -(-args.episodes // num_envs)
     env = trained_env(
         model, payload, setup, num_envs, args.seed, args.split, args.source, args.backend, args.view_cache
     )
-    clusters = np.repeat(np.arange(rounds), num_envs)
+    clusters = episode_batches(rounds * num_envs, num_envs)
     results: dict[str, Any] = {
         "checkpoint": str(ckpt_path),
         "trained_updates": payload["state"]["update"],

@@ -30,7 +30,15 @@ import numpy as np
 from circumspect_train import stats
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import EnvArgs
-from circumspect_train.evaluate import BASELINES, POLICIES, EvalArgs, early_mean, evaluate, read_episodes
+from circumspect_train.evaluate import (
+    BASELINES,
+    POLICIES,
+    EvalArgs,
+    early_mean,
+    episode_batches,
+    evaluate,
+    read_episodes,
+)
 from circumspect_train.plots import plot_delta, plot_success
 from circumspect_train.train import Args, run_name, train
 
@@ -64,7 +72,7 @@ class ExperimentArgs(EnvArgs):
 def combine(per_seed: list[dict[str, dict[str, np.ndarray]]], num_envs: int, replicates: int) -> dict[str, Any]:
     """Means over seeds and hierarchical bootstrap comparisons of the greedy policy."""
     policies = list(per_seed[0])
-    clusters = [np.arange(s[policies[0]]["success"].shape[0]) // num_envs for s in per_seed]
+    clusters = [episode_batches(s[policies[0]]["success"].shape[0], num_envs) for s in per_seed]
     steps = per_seed[0][policies[0]]["success"].shape[1]
     zeros = [np.zeros(c.shape[0]) for c in clusters]
 

@@ -42,7 +42,7 @@ import numpy as np
 
 from circumspect_train import stats
 from circumspect_train.cli import run_cli
-from circumspect_train.evaluate import early_mean, read_episodes
+from circumspect_train.evaluate import batch_size, early_mean, episode_batches, read_episodes
 
 PLUS, MINUS = "static+5", "static-5"
 """The two sweeps compared."""
@@ -88,7 +88,7 @@ def agreement(moves: np.ndarray, prefer: np.ndarray) -> float:
 
 def _batches(meta: dict[str, Any]) -> np.ndarray:
     """[N] the batch (bootstrap cluster) of every episode of an evaluation."""
-    return np.arange(meta["episodes"]) // max(2, min(meta["args"]["num_envs"], meta["episodes"]))
+    return episode_batches(meta["episodes"], batch_size(meta["args"]["num_envs"], meta["args"]["episodes"]))
 
 
 def analyse(dirs: list[Path]) -> list[dict[str, Any]]:
