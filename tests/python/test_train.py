@@ -736,6 +736,51 @@ def test_envs_render_on_one_lane_unless_the_user_says_otherwise() -> None:
     assert kept.stdout.strip() == "2"
 
 
+def test_software_rendering_on_a_cpu_without_avx_differs_only_in_the_last_bits_of_depth(tmp_path: Path) -> None:
+    # llvmpipe compiles its shaders for the CPU it runs on. GALLIUM_OVERRIDE_CPU_CAPS=sse4.1
+    # hides AVX, AVX2 and FMA, as on a CPU older than about 2013: the instance masks must be
+    # the same, colour within one level and depth within 0.05 mm (float rounding). Frames are
+    # bit-identical only among CPUs with the same vector extensions (docs/learning.md,
+    # "Same seed, same numbers?").
+    code = (
+        "import sys, numpy as np, circumspect as cs\n"
+        "cfg = cs.SceneConfig(setup='occluder', resolution=(64, 64))\n"
+        "r = cs.Renderer(); out = {}\n"
+        "for i in range(3):\n"
+        "    o = r.render(cs.generate_scene(cfg, seed=7, index=i))\n"
+        "    for k in ('rgb', 'depth', 'mask'): out[f'{k}{i}'] = np.asarray(o[k])\n"
+        "np.savez(sys.argv[1], **out)\n"
+    )
+    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    if " avx " not in flags:
+        pytest.skip("this CPU has no AVX to hide")
+    if cs.Renderer().adapter_info["driver"] != "llvmpipe":
+        pytest.skip("the renderer is not on llvmpipe here")
+    env = {k: v for k, v in os.environ.items() if k != "GALLIUM_OVERRIDE_CPU_CAPS"}
+    native, older = tmp_path / "native.npz", tmp_path / "sse41.npz"
+    subprocess.run([sys.executable, "-c", code, str(native)], env=env, capture_output=True, check=True)
+    subprocess.run(
+        [sys.executable, "-c", code, str(older)],
+        env=env | {"GALLIUM_OVERRIDE_CPU_CAPS": "sse4.1"},
+        capture_output=True,
+        check=True,
+    )
+    with np.load(native) as a, np.load(older) as b:
+        assert sorted(a.files) == sorted(b.files)
+        for key in a.files:
+            x, y = a[key], b[key]
+            assert x.shape == y.shape, key
+            if key.startswith("mask"):
+                np.testing.assert_array_equal(x, y, err_msg=key)
+            elif key.startswith("rgb"):
+                assert np.abs(x.astype(np.int16) - y.astype(np.int16)).max() <= 1, key
+            else:
+                np.testing.assert_allclose(x, y, rtol=0, atol=5e-5, err_msg=key)
+        assert any(not np.array_equal(a[k], b[k]) for k in a.files if k.startswith("depth")), (
+            "the override changed nothing: GALLIUM_OVERRIDE_CPU_CAPS is not honoured, so this test checks nothing"
+        )
+
+
 def test_software_rendering_is_the_same_bytes_for_any_rasteriser_thread_count() -> None:
     # The training package renders with LP_NUM_THREADS=0; datasets dumped by the CLI use
     # Mesa's default. Both must give the same frames.
