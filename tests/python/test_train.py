@@ -738,7 +738,7 @@ def test_envs_render_on_one_lane_unless_the_user_says_otherwise() -> None:
 
 def test_software_rendering_on_a_cpu_without_avx_differs_only_in_the_last_bits_of_depth(tmp_path: Path) -> None:
     # llvmpipe compiles its shaders for the CPU it runs on. GALLIUM_OVERRIDE_CPU_CAPS=sse4.1
-    # hides AVX, AVX2 and FMA, as on a CPU older than about 2013: the instance masks must be
+    # hides AVX, AVX2 and FMA, as on an x86-64 CPU from before 2011: the instance masks must be
     # the same, colour within one level and depth within 0.05 mm (float rounding). Frames are
     # bit-identical only among CPUs with the same vector extensions (docs/learning.md,
     # "Same seed, same numbers?").
