@@ -81,12 +81,18 @@ def has_average(payload: dict[str, Any]) -> bool:
     return payload.get("average") is not None
 
 
+def weights_kind(payload: dict[str, Any], averaged: bool) -> str:
+    """Which weights :func:`load_model_state` loads: ``"average"`` with ``averaged`` where the
+    checkpoint has one (:func:`has_average`), else ``"last"`` (the last update's)."""
+    return "average" if averaged and has_average(payload) else "last"
+
+
 def load_model_state(model: nn.Module, payload: dict[str, Any], path: Path, averaged: bool = False) -> None:
     """Load the checkpoint's weights into ``model``: the last update's, or with ``averaged``
-    their running average where the checkpoint has one (:func:`has_average`; else the last
-    update's); :class:`CheckpointError` if they do not fit."""
+    their running average where the checkpoint has one (:func:`weights_kind`);
+    :class:`CheckpointError` if they do not fit."""
     expected = model.state_dict()
-    source = payload["average"] if averaged and has_average(payload) else payload
+    source = payload["average"] if weights_kind(payload, averaged) == "average" else payload
     given: dict[str, torch.Tensor] = source["model"]
     for key in expected:
         if key not in given:

@@ -518,7 +518,7 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
     results: dict[str, Any] = {
         "checkpoint": str(ckpt_path),
         "trained_updates": payload["state"]["update"],
-        "weights": "last" if args.last_weights or not checkpoint.has_average(payload) else "average",
+        "weights": checkpoint.weights_kind(payload, averaged=not args.last_weights),
         "setup": setup,
         "split": args.split,
         "episodes": rounds * num_envs,
