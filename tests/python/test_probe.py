@@ -1,4 +1,4 @@
-"""The Q probe (``circumspect-q-probe``): fitting, scoring, and a run on a tiny checkpoint."""
+"""The Q head's inputs, and the Q probe (``circumspect-q-probe``): fitting, scoring, and a run on a tiny checkpoint."""
 
 from __future__ import annotations
 
@@ -40,13 +40,53 @@ def synthetic_inputs(n: int, seed: int) -> QInputs:
     )
 
 
-def tiny_head() -> QHead:
+def tiny_head(**overrides: bool) -> QHead:
     config = model_config(
         "small", resolution=(32, 32), n_actions=ACTIONS, cnn_channels=(4, 4, 8, 8, 8), lstm_hidden=16, fc_width=16,
-        embedding=16, head_hidden=16, dense_channels=8, dense_hidden=8,
+        embedding=16, head_hidden=16, dense_channels=8, dense_hidden=8, **overrides,
     )  # fmt: skip
     torch.manual_seed(0)
     return QHead(config, total_views=VIEWS)
+
+
+def mirror_image(x: QInputs) -> QInputs:
+    """The same states in the scene's mirror image (x → −x in every camera-base frame), with
+    the actions of the default set (−5, −2, −1, 0, +1, +2, +5) in mirrored order: move k there
+    is −k here."""
+    flip = torch.diag(torch.tensor([-1.0, 1.0, 1.0]))
+    action = torch.arange(ACTIONS - 1, -1, -1)
+    offset = (-torch.arange(VIEWS)) % VIEWS
+    return x._replace(
+        position=x.position @ flip,
+        visits=x.visits[:, offset],
+        next_visits=x.next_visits[:, action][:, :, offset],
+        rotation=flip @ x.rotation[:, action] @ flip,
+        translation=x.translation[:, action] @ flip,
+        next_unseen=x.next_unseen[:, action],
+    )
+
+
+def test_the_mirror_symmetric_q_head_ranks_a_move_as_the_opposite_move_in_the_mirror_image() -> None:
+    """With ``q_mirror`` the head's preferences (Q less its mean over actions) for a state are
+    those for its mirror image with every move reversed, whatever the weights; without it they
+    are not, so it can learn to prefer one direction for itself."""
+    x = synthetic_inputs(64, 3)
+    angle = torch.linspace(-1.0, 1.0, ACTIONS)  # move k turns the camera base by angle[k], −k by −angle[k]
+    c, s = torch.cos(angle), torch.sin(angle)
+    z, one = torch.zeros_like(angle), torch.ones_like(angle)
+    turn = torch.stack([c, -s, z, s, c, z, z, z, one], dim=1).view(ACTIONS, 3, 3)
+    x = x._replace(rotation=turn.expand(64, -1, -1, -1).clone())
+    mirrored = mirror_image(x)
+
+    def preference(head: QHead, inputs: QInputs) -> torch.Tensor:
+        with torch.no_grad():
+            q = head.score(inputs)
+        return q - q.mean(dim=1, keepdim=True)
+
+    symmetric = tiny_head(q_mirror=True)
+    torch.testing.assert_close(preference(symmetric, mirrored), preference(symmetric, x).flip(1), atol=1e-5, rtol=0)
+    plain = tiny_head(q_mirror=False)
+    assert (preference(plain, mirrored) - preference(plain, x).flip(1)).abs().max() > 1e-3
 
 
 def states_with(inputs: QInputs, target: torch.Tensor) -> probe.ProbeStates:

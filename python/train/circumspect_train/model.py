@@ -109,6 +109,12 @@ class ModelConfig:
     q_coverage: bool = True
     """With ``q_memory``: the Q head also reads, per action, the share of the placement area
     that the view it leads to would show for the first time (``geometry.Visits``)."""
+    q_mirror: bool = False
+    """With ``q_memory``: the Q head tells the actions apart only by what they would lead to,
+    in a form that a mirror image of the scene leaves as it is (each pair's lateral position
+    after the move as its distance from the view axis, the visit counts of the views on either
+    side of each action's view added together), so that it cannot learn to prefer a direction
+    for itself. Off in a config that does not name it (checkpoints from before it existed)."""
 
 
 PAPER_DESIGN = {
@@ -134,7 +140,7 @@ PRESETS: dict[str, ModelConfig] = {
         dense_hidden=96,
         **PAPER_DESIGN,  # type: ignore[arg-type]
     ),
-    "small": ModelConfig(),
+    "small": ModelConfig(q_mirror=True),
     "small-paper": ModelConfig(**PAPER_DESIGN),  # type: ignore[arg-type]
 }
 
@@ -436,6 +442,12 @@ def cat_q_inputs(parts: list[QInputs]) -> QInputs:
     return QInputs(*(torch.cat([p[k] for p in parts]) for k in range(len(QInputs._fields))))
 
 
+def _axis_distance(position: torch.Tensor) -> torch.Tensor:
+    """[..., 3] camera-base positions with x (lateral) replaced by |x|: what a mirror image of
+    the scene in the view's vertical plane leaves as it is."""
+    return torch.cat([position[..., :1].abs(), position[..., 1:]], dim=-1)
+
+
 class QHead(nn.Module):
     """The Q values of the actions.
 
@@ -445,7 +457,10 @@ class QHead(nn.Module):
     through one shared MLP and are summed over pairs (a set encoding, the same for any order
     of pairs); with s_i and how often the view that a leads to and its neighbours were seen
     already, an MLP scores a. The state value V reads the same encoding of the current frame.
-    ``dueling``: Q = V + A − mean(A); else Q = V + A.
+    ``dueling``: Q = V + A − mean(A); else Q = V + A. ``q_mirror``: the pairs' lateral
+    positions enter as |x| and each action's view-visit counts as the sum of the two sides, so
+    the head sees the same inputs for a move in a scene and for the opposite move in its mirror
+    image, and can prefer a move only for what it would show.
     """
 
     SET_WIDTH = 32
@@ -456,6 +471,11 @@ class QHead(nn.Module):
         self.detach = config.q_detach
         self.dueling = config.dueling
         self.coverage = self.memory and config.q_coverage
+        self.mirror = self.memory and config.q_mirror
+        # mirror_offset[j]: the relative view offset j mirrored (the azimuth offset negated, the ring kept)
+        n = config.n_views
+        offset = torch.arange(total_views)
+        self.register_buffer("mirror_offset", (offset // n) * n + (-(offset % n)) % n, persistent=False)
         e, hh = config.embedding, config.head_hidden
         if self.memory:
             w = self.SET_WIDTH
@@ -497,15 +517,20 @@ class QHead(nn.Module):
 
     def score(self, x: QInputs) -> torch.Tensor:
         """The action-conditioned head's Q [B, A] from its :meth:`inputs`."""
-        now = self.pair_encoder(torch.cat([x.features, x.position], dim=2)).sum(dim=1)  # [B, W]
+        position = _axis_distance(x.position) if self.mirror else x.position
+        now = self.pair_encoder(torch.cat([x.features, position], dim=2)).sum(dim=1)  # [B, W]
         value_in = [x.s, now, torch.log1p(x.visits)] + ([x.unseen[:, None]] if self.coverage else [])
         value = self.value(torch.cat(value_in, dim=1))  # [B, 1]
         moved = torch.einsum("baij,bpj->bapi", x.rotation, x.position) + x.translation[:, :, None, :]  # [B, A, P, 3]
+        next_visits = x.next_visits
+        if self.mirror:
+            moved = _axis_distance(moved)
+            next_visits = next_visits + next_visits[..., self.mirror_offset]
         n_actions = moved.shape[1]
         per_pair = torch.cat([x.features[:, None].expand(-1, n_actions, -1, -1), moved], dim=3)
         after = self.pair_encoder(per_pair).sum(dim=2)  # [B, A, W]
         context = x.s[:, None].expand(-1, n_actions, -1)
-        advantage_in = [context, after, torch.log1p(x.next_visits)] + (
+        advantage_in = [context, after, torch.log1p(next_visits)] + (
             [x.next_unseen[..., None]] if self.coverage else []
         )
         advantage = self.advantage(torch.cat(advantage_in, dim=2)).squeeze(2)

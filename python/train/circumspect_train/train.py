@@ -119,6 +119,10 @@ class Args(EnvArgs):
     q_coverage: bool | None = None
     """Override: the Q head also reads how much of the placement area each action's view would
     show for the first time (on in the ``small`` preset)."""
+    q_mirror: bool | None = None
+    """Override: the Q head tells the moves apart only by what they would lead to, in a form
+    that a mirror image of the scene leaves as it is (|x| of each pair after the move, the
+    visit counts of both sides added), so it cannot prefer a direction for itself."""
     lr: float = 2e-3
     """Adam learning rate (of everything but the readout's own layers and the Q head)."""
     readout_lr: float = 6e-3
@@ -237,6 +241,7 @@ def model_config_from_args(args: Args, n_actions: int, n_views: int = 36, n_ring
         q_detach=args.q_detach,
         dueling=args.dueling,
         q_coverage=args.q_coverage,
+        q_mirror=args.q_mirror,
     )
 
 
