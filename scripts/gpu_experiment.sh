@@ -9,7 +9,8 @@
 #   UPDATES=2 EPISODES=16 DEVICE=cpu RESOLUTION=32 NUM_ENVS=4 BENCH=0 scripts/gpu_experiment.sh   # CPU check
 #
 # DESIGN=ours (default) trains the paper's sizes with this project's enumerate and Q heads
-# (per-pair readout, peek targets); DESIGN=paper trains the paper's own design (LSTM decoder
+# (those of the `small` preset: per-pair readout, action-conditioned dueling Q head with the
+# coverage input and no direction of its own, peek targets); DESIGN=paper trains the paper's own design (LSTM decoder
 # with Hungarian matching, Monte-Carlo Q targets). The budget is a number of updates, with
 # MAX_MINUTES as a safety cap that ends training (with a checkpoint) if the GPU is slower.
 set -euo pipefail
@@ -37,7 +38,9 @@ export PYTHONUNBUFFERED=1
 } | tee "$OUT/environment.txt"
 
 case "$DESIGN" in
-  ours) design=(--q-target peek) ;;
+  # the `paper` preset is the paper's design too: name every head of ours (the `small` preset's)
+  ours) design=(--enumerate-head pairs --geometry-input --query-from-pairs --q-memory --q-detach --dueling
+                --q-coverage --q-mirror --q-target peek) ;;
   paper) design=(--enumerate-head decoder --no-geometry-input --no-query-from-pairs --no-q-memory --no-q-detach --no-dueling --q-target mc) ;;
   *) echo "DESIGN must be ours or paper, got $DESIGN" >&2; exit 2 ;;
 esac

@@ -5,9 +5,10 @@ scenes for a fixed number of updates, evaluates random (3 seeds), static +1/+2/+
 oracle on the same 512 test-split episodes, and writes ``results/<setup>/`` (episodes.csv, actions.csv,
 success.csv, streams.csv, eval.json, success.png, delta.png, trajectories.png) plus
 ``results/summary.csv`` / ``summary.json``, and prints the tables with the greedy policy's
-paired differences. It does a fixed amount of work, so two machines give the same numbers for
-the same seed; on the 2-core VM it takes about 12 minutes (docs/benchmarks.md, "Demo"). ``--quick``
-runs a few updates and episodes only (for tests).
+paired differences. It does a fixed amount of work, so a seed gives the same numbers on every
+run on one machine (other CPU types train other models: docs/learning.md) and a slower machine
+takes longer rather than training less; a 2-core VM at full speed takes 12-15 minutes
+(docs/benchmarks.md, "Demo"). ``--quick`` runs a few updates and episodes only (for tests).
 """
 
 from __future__ import annotations
