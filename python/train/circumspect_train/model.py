@@ -472,10 +472,10 @@ class QHead(nn.Module):
         self.dueling = config.dueling
         self.coverage = self.memory and config.q_coverage
         self.mirror = self.memory and config.q_mirror
-        # mirror_offset[j]: the relative view offset j mirrored (the azimuth offset negated, the ring kept)
-        n = config.n_views
-        offset = torch.arange(total_views)
-        self.register_buffer("mirror_offset", (offset // n) * n + (-(offset % n)) % n, persistent=False)
+        if self.mirror:
+            # mirror_offset[j]: the relative view offset j mirrored (the azimuth offset negated, the ring kept)
+            n, offset = config.n_views, torch.arange(total_views)
+            self.register_buffer("mirror_offset", (offset // n) * n + (-(offset % n)) % n, persistent=False)
         e, hh = config.embedding, config.head_hidden
         if self.memory:
             w = self.SET_WIDTH
