@@ -8,10 +8,10 @@
 #   scripts/gpu_experiment.sh                       # on a machine with a GPU and the .venv
 #   UPDATES=2 EPISODES=16 DEVICE=cpu RESOLUTION=32 NUM_ENVS=4 BENCH=0 scripts/gpu_experiment.sh   # CPU check
 #
-# DESIGN=ours (default) trains the paper's sizes with this project's enumerate and Q heads
-# (those of the `small` preset: per-pair readout, action-conditioned dueling Q head with the
-# coverage input and no direction of its own, peek targets); DESIGN=paper trains the paper's own design (LSTM decoder
-# with Hungarian matching, Monte-Carlo Q targets). The budget is a number of updates, with
+# DESIGN=ours (default) trains the paper's sizes with this project's enumerate and Q heads:
+# every head and on/off choice of the `small` preset, read from it (train.design_flags), and
+# peek targets. DESIGN=paper trains the paper's own design (LSTM decoder with Hungarian
+# matching, Monte-Carlo Q targets). The budget is a number of updates, with
 # MAX_MINUTES as a safety cap that ends training (with a checkpoint) if the GPU is slower.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -38,12 +38,14 @@ export PYTHONUNBUFFERED=1
 } | tee "$OUT/environment.txt"
 
 case "$DESIGN" in
-  # the `paper` preset is the paper's design too: name every head of ours (the `small` preset's)
-  ours) design=(--enumerate-head pairs --geometry-input --query-from-pairs --q-memory --q-detach --dueling
-                --q-coverage --q-mirror --q-target peek) ;;
-  paper) design=(--enumerate-head decoder --no-geometry-input --no-query-from-pairs --no-q-memory --no-q-detach --no-dueling --q-target mc) ;;
+  ours) preset_design=small; q_target=peek ;;
+  paper) preset_design=paper; q_target=mc ;;
   *) echo "DESIGN must be ours or paper, got $DESIGN" >&2; exit 2 ;;
 esac
+# every on/off choice of the network and its enumerate head, as that preset sets them
+flags=$("$PY" -c "from circumspect_train.train import design_flags; print(*design_flags('$preset_design'))")
+read -ra design <<< "$flags"
+design+=(--q-target "$q_target")
 
 "$PY" -m circumspect_train.train --preset paper --setup "$SETUP" --resolution "$RESOLUTION" \
   --num-envs "$NUM_ENVS" --updates "$UPDATES" --max-minutes "$MAX_MINUTES" --device "$DEVICE" \

@@ -332,10 +332,13 @@ def test_advantage_targets_equal_a_hand_computation() -> None:
     assert rl.q_loss(torch.zeros(2, 3), advantage).item() == pytest.approx((2 * 0.75**2 + 2 + 2 * 0.25) / 6)
 
 
-@pytest.mark.parametrize("bootstrap", [0.0, 0.5])
-def test_peek_targets_are_each_action_s_next_delta_below_the_mean(bootstrap: float) -> None:
+@pytest.mark.parametrize(("bootstrap", "reward_streams"), [(0.0, None), (0.5, None), (0.0, ("enumerate", "exists"))])
+def test_peek_targets_are_each_action_s_next_delta_below_the_mean(
+    bootstrap: float, reward_streams: tuple[str, ...] | None
+) -> None:
     """Each action's target: the mean over actions of the next δ minus its own; with a
-    bootstrap γ, the next δ less γ times the best Q of the state the action leads to."""
+    bootstrap γ, the next δ less γ times the best Q of the state the action leads to; with
+    reward streams, δ sums those streams' losses alone."""
     torch.manual_seed(0)
     env = small_env(num_envs=3)
     config = tiny_small_config(env)
@@ -346,7 +349,7 @@ def test_peek_targets_are_each_action_s_next_delta_below_the_mean(bootstrap: flo
     with torch.no_grad():
         _, state = model.step(frame_input(obs, labels, None, rig, config.depth_scale_m, CPU, visited), None)
     views = torch.as_tensor(labels["view"])
-    got = peek_advantages(model, env, state, views, visited, rig, CPU, False, bootstrap)
+    got = peek_advantages(model, env, state, views, visited, rig, CPU, False, bootstrap, reward_streams)
     assert got.shape == (3, env.n_actions)
     manual = []
     with torch.no_grad():
@@ -355,7 +358,8 @@ def test_peek_targets_are_each_action_s_next_delta_below_the_mean(bootstrap: flo
             frame = frame_input(o, lab, views, rig, config.depth_scale_m, CPU, visit(visited, lab, rig, o))
             out, _ = model.step(frame, state)
             fl = streams.frame_labels(lab, config.resolution, CPU)
-            next_delta = streams.delta(streams.stream_losses(model.heads(out.embedding, fl.queries, out.pairs), fl))
+            losses = streams.stream_losses(model.heads(out.embedding, fl.queries, out.pairs), fl)
+            next_delta = sum(losses[name] for name in (reward_streams or losses))
             manual.append(next_delta - bootstrap * out.q.max(dim=1).values)
     manual_t = torch.stack(manual, dim=1)
     torch.testing.assert_close(got, manual_t.mean(dim=1, keepdim=True) - manual_t, atol=1e-4, rtol=1e-4)

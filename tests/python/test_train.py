@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import socket
@@ -24,18 +25,28 @@ cs = need_module("circumspect")
 torch = need_module("torch")
 
 from circumspect_train import checkpoint, rl, streams  # noqa: E402
+from circumspect_train.cli import parse  # noqa: E402
 from circumspect_train.model import (  # noqa: E402
     NUM_COLOURS,
     NUM_PAIRS,
     NUM_SHAPES,
+    PRESETS,
     FrameInput,
     HeadOutputs,
+    ModelConfig,
     QInputs,
     Queries,
     SceneModel,
     model_config,
 )
-from circumspect_train.train import TIMING_METRICS, Args, peeked_frames, train  # noqa: E402
+from circumspect_train.train import (  # noqa: E402
+    TIMING_METRICS,
+    Args,
+    design_flags,
+    model_config_from_args,
+    peeked_frames,
+    train,
+)
 
 TINY_MODEL = [
     "--cnn-channels", "4", "4", "8", "8", "8",
@@ -119,6 +130,36 @@ def test_every_command_takes_the_shared_env_flags_with_one_meaning() -> None:
 
 
 # --- ε schedule and Q targets -------------------------------------------------------
+
+
+def test_design_flags_give_the_paper_preset_our_heads_and_keep_its_sizes() -> None:
+    """What scripts/gpu_experiment.sh trains by default: the paper's sizes with every head and
+    on/off choice of the `small` preset, however the presets change."""
+    small, paper = PRESETS["small"], PRESETS["paper"]
+    argv = ["--preset", "paper", "--resolution", "128", *design_flags("small")]
+    got = model_config_from_args(parse(Args, "test", argv), n_actions=small.n_actions)
+    assert got.enumerate_head == "pairs" and got.q_mirror and got.q_memory and not paper.q_memory
+    assert (got.lstm_hidden, got.embedding, got.cnn_channels) == (2048, 2048, paper.cnn_channels)
+    for field in dataclasses.fields(ModelConfig):
+        value = getattr(got, field.name)
+        if isinstance(value, (bool, str)):
+            assert value == getattr(small, field.name), field.name
+        else:
+            assert value == getattr(paper, field.name), field.name
+    again = model_config_from_args(parse(Args, "test", ["--preset", "small", *design_flags("paper")]), n_actions=7)
+    assert again.enumerate_head == "decoder" and not again.q_mirror and not again.dueling
+    assert "design_flags('$preset_design')" in (ROOT / "scripts" / "gpu_experiment.sh").read_text()
+
+
+def test_reward_streams_sum_the_named_streams_and_bad_lists_are_refused() -> None:
+    losses = {name: torch.tensor([float(k), 10.0 * k]) for k, name in enumerate(streams.STREAMS, start=1)}
+    torch.testing.assert_close(streams.delta(losses), torch.tensor([28.0, 280.0]))
+    torch.testing.assert_close(streams.delta(losses, ("enumerate", "screen")), torch.tensor([8.0, 80.0]))
+    streams.check_reward_streams(None)
+    streams.check_reward_streams(("count",))
+    for bad in [(), ("enumerate", "enumerate"), ("enumerate", "screne")]:
+        with pytest.raises(ValueError, match="reward_streams"):
+            streams.check_reward_streams(bad)
 
 
 def test_epsilon_schedule_decays_geometrically_from_one() -> None:

@@ -234,13 +234,16 @@ def peek_next_delta(
     device: torch.device,
     screen_uv_visible_only: bool = False,
     bootstrap: float = 0.0,
+    reward_streams: tuple[str, ...] | None = None,
 ) -> torch.Tensor:
     """δ of the next frame under every action, [A, B], with no gradient (:func:`peek`).
 
     With ``bootstrap`` γ > 0, each action's next δ minus γ times the best Q of the state it
-    leads to (the Q head's own estimate of what the following move would gain there)."""
+    leads to (the Q head's own estimate of what the following move would gain there). δ sums
+    the ``reward_streams`` (default: all)."""
     seen = peek(model, env, state, previous_views, visited, rig, device)
-    next_delta = streams.delta(streams.stream_losses(seen.heads, seen.labels, screen_uv_visible_only))
+    losses = streams.stream_losses(seen.heads, seen.labels, screen_uv_visible_only)
+    next_delta = streams.delta(losses, reward_streams)
     if bootstrap:
         next_delta = next_delta - bootstrap * seen.q.max(dim=1).values
     return next_delta.view(env.n_actions, env.num_envs)
@@ -274,6 +277,7 @@ def peek_sweeps(
     rig: Rig | None,
     device: torch.device,
     screen_uv_visible_only: bool = False,
+    reward_streams: tuple[str, ...] | None = None,
 ) -> torch.Tensor:
     """The mean δ over the K frames of a sweep of +m moves and of one of −m moves from here,
     [2, B], with no gradient. ``twin`` is an env in the episode's state (reset with the same
@@ -299,5 +303,5 @@ def peek_sweeps(
         out, sweep_state = model.step(cat_frames(inputs), sweep_state)
         lab = streams.cat_labels(labs)
         heads = model.heads(out.embedding, lab.queries, out.pairs)
-        total += streams.delta(streams.stream_losses(heads, lab, screen_uv_visible_only))
+        total += streams.delta(streams.stream_losses(heads, lab, screen_uv_visible_only), reward_streams)
     return (total / frames).view(2, twin.num_envs)

@@ -75,13 +75,15 @@ def peek_advantages(
     device: torch.device,
     screen_uv_visible_only: bool,
     bootstrap: float = 0.0,
+    reward_streams: tuple[str, ...] | None = None,
 ) -> torch.Tensor:
     """For every action, how much lower than the mean over actions the next frame's δ is
     (no gradient): ``env.peek`` shows each action's next view, and the model, from its current
     ``state``, answers on it. With ``bootstrap`` γ > 0, the next δ less γ times the best Q of
-    the state the action leads to (:func:`envs.peek_next_delta`). Returns [B, A]."""
+    the state the action leads to (:func:`envs.peek_next_delta`); δ sums the ``reward_streams``
+    (default: all). Returns [B, A]."""
     stacked = peek_next_delta(
-        model, env, state, views, visited, rig, device, screen_uv_visible_only, bootstrap
+        model, env, state, views, visited, rig, device, screen_uv_visible_only, bootstrap, reward_streams
     ).T  # [B, A]
     return stacked.mean(dim=1, keepdim=True) - stacked
 
@@ -102,6 +104,7 @@ def run_episode(
     keep_peek_inputs: bool = False,
     peek_bootstrap: float = 0.0,
     twins: list[cs.BatchEnv] | None = None,
+    reward_streams: tuple[str, ...] | None = None,
 ) -> Episode:
     """One ε-greedy episode of T frames over the env groups ``envs``, keeping the graph for
     backpropagation through time.
@@ -115,7 +118,8 @@ def run_episode(
     (:func:`peek_advantages`, with ``peek_bootstrap`` as its γ), before the action is drawn;
     with ``keep_peek_inputs`` the Q head's inputs there are kept too (for the Q replay). With
     ``twins`` (one sweep twin per group, :func:`envs.peek_sweeps`), the first frame's ±m
-    moves also get sweep targets.
+    moves also get sweep targets. The peek and sweep targets' δ sums the ``reward_streams``
+    (default: all seven).
 
     Acting needs only s_i, the pair memory and Q per frame; the stream heads then run once on
     all T·B frames. Env b of group g is row g·(B / groups) + b.
@@ -177,6 +181,7 @@ def run_episode(
                         device,
                         screen_uv_visible_only,
                         peek_bootstrap,
+                        reward_streams,
                     )
                 )
                 peek_q.append(out.q)
@@ -188,7 +193,15 @@ def run_episode(
                 state = states[g]
                 assert state is not None
                 swept = peek_sweeps(
-                    model, twins[g], state, previous_views[g], visited[g], rig, device, screen_uv_visible_only
+                    model,
+                    twins[g],
+                    state,
+                    previous_views[g],
+                    visited[g],
+                    rig,
+                    device,
+                    screen_uv_visible_only,
+                    reward_streams,
                 )  # [2, B]
                 sweep_targets.append((swept.mean(dim=0, keepdim=True) - swept).T)
                 sweep_q.append(out.q[:, sweep_columns])

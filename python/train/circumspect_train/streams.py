@@ -305,9 +305,20 @@ def stream_losses(out: HeadOutputs, lab: FrameLabels, screen_uv_visible_only: bo
     }
 
 
-def delta(losses: dict[str, torch.Tensor]) -> torch.Tensor:
-    """δ [B]: the sum of the stream losses of each env (docs/spec.md)."""
-    return torch.stack(list(losses.values()), dim=0).sum(dim=0)
+def delta(losses: dict[str, torch.Tensor], only: tuple[str, ...] | None = None) -> torch.Tensor:
+    """δ [B]: the sum of the stream losses of each env (docs/spec.md); with ``only``, of those
+    streams alone (``circumspect-train --reward-streams``)."""
+    names = list(losses) if only is None else only
+    return torch.stack([losses[name] for name in names], dim=0).sum(dim=0)
+
+
+def check_reward_streams(names: tuple[str, ...] | None) -> None:
+    """A clear error for a ``--reward-streams`` list that names no stream, an unknown one or one twice."""
+    if names is None:
+        return
+    unknown = [n for n in names if n not in STREAMS]
+    if not names or unknown or len(set(names)) != len(names):
+        raise ValueError(f"reward_streams must name each of some of the streams {STREAMS} at most once, got {names}")
 
 
 PRESENCE_THRESHOLD = 0.2

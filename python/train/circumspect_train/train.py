@@ -15,6 +15,7 @@ circumspect_train.train ...`` trains with DistributedDataParallel (gloo on CPU, 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -33,7 +34,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 import circumspect as cs
-from circumspect_train import checkpoint, output_lock, rl
+from circumspect_train import checkpoint, output_lock, rl, streams
 from circumspect_train.averaging import WeightAverage
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import (
@@ -183,6 +184,10 @@ class Args(EnvArgs):
     screen_uv_visible_only: bool = False
     """Count the screen stream's uv error only where the queried object is visible (the earlier
     definition, under which hiding the object lowers δ)."""
+    reward_streams: tuple[str, ...] | None = None
+    """The streams whose summed losses make the δ that the rewards and the Q targets are drops
+    of (default: all seven, the paper's δ). The supervised loss and the evaluation's δ always
+    sum all seven."""
     eps_start: float = 1.0
     """ε_0 of the ε-greedy schedule."""
     eps_decay: float = 0.9999
@@ -243,6 +248,25 @@ def model_config_from_args(args: Args, n_actions: int, n_views: int = 36, n_ring
         q_coverage=args.q_coverage,
         q_mirror=args.q_mirror,
     )
+
+
+def design_flags(preset: str) -> list[str]:
+    """The flags that give any preset the design of ``preset``: its enumerate head and every
+    on/off choice of the network that has a flag (not its sizes). ``--preset paper`` with
+    ``design_flags("small")`` trains our heads at the paper's sizes (scripts/gpu_experiment.sh)."""
+    config = model_config(preset)
+    flags = {f.name for f in dataclasses.fields(Args)}
+    out: list[str] = []
+    for f in dataclasses.fields(ModelConfig):
+        value = getattr(config, f.name)
+        flag = "--" + f.name.replace("_", "-")
+        if f.name not in flags:
+            continue
+        if isinstance(value, bool):
+            out.append(flag if value else "--no-" + flag[2:])
+        elif isinstance(value, str):
+            out += [flag, value]
+    return out
 
 
 def parameter_groups(model: SceneModel, args: Args) -> list[dict[str, Any]]:
@@ -328,6 +352,7 @@ def _check_args(args: Args) -> None:
         )
     if args.q_target not in rl.Q_TARGETS:
         raise ValueError(f"unknown q_target {args.q_target!r}; choose one of {rl.Q_TARGETS}")
+    streams.check_reward_streams(args.reward_streams)
     if args.peek_frames < 0:
         raise ValueError(f"peek_frames must be >= 0, got {args.peek_frames}")
     if not 0.0 <= args.peek_bootstrap < 1.0:
@@ -407,7 +432,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         peek_at = peeked_frames(args, action_rng)
         episode = run_episode(
             net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
-            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap, twins,
+            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap, twins, args.reward_streams,
         )  # fmt: skip
         losses = _losses(args, episode, w_exists, device)
         loss = losses.supervised + args.q_coef * losses.q
@@ -695,7 +720,8 @@ class Losses(NamedTuple):
 def _losses(args: Args, episode: Episode, w_exists: float, device: torch.device) -> Losses:
     """The supervised and the Q loss of ``episode`` (with graph)."""
     deltas = episode.deltas
-    returns = torch.as_tensor(rl.q_targets(deltas.detach().T.cpu().numpy(), args.gamma), device=device)
+    rewarded = deltas if args.reward_streams is None else streams.delta(episode.per_stream, args.reward_streams)
+    returns = torch.as_tensor(rl.q_targets(rewarded.detach().T.cpu().numpy(), args.gamma), device=device)
     supervised = deltas.mean() + (w_exists - 1.0) * episode.per_stream["exists"].mean()
     if episode.dense is not None:
         supervised = supervised + args.dense_weight * episode.dense.mean()
