@@ -228,7 +228,7 @@ def run_episode(
     out = model.heads(torch.cat(embeddings), lab.queries, pairs)
     losses = streams.stream_losses(out, lab, screen_uv_visible_only)
     per_stream = {name: value.view(steps, batch) for name, value in losses.items()}
-    deltas = torch.stack(list(per_stream.values())).sum(dim=0)
+    deltas = streams.delta(per_stream)
     dense = None
     if dense_outputs:
         all_dense = DenseOutput(*(torch.cat([d[k] for d in dense_outputs]) for k in range(3)))

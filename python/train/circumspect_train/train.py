@@ -258,10 +258,9 @@ def design_flags(preset: str) -> list[str]:
     flags = {f.name for f in dataclasses.fields(Args)}
     out: list[str] = []
     for f in dataclasses.fields(ModelConfig):
-        value = getattr(config, f.name)
-        flag = "--" + f.name.replace("_", "-")
         if f.name not in flags:
             continue
+        value, flag = getattr(config, f.name), "--" + f.name.replace("_", "-")
         if isinstance(value, bool):
             out.append(flag if value else "--no-" + flag[2:])
         elif isinstance(value, str):
