@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -567,6 +568,72 @@ def test_resume_continues_the_same_run(tmp_path: Path) -> None:
     assert [json.loads(line)["update"] for line in (again / "metrics.jsonl").read_text().splitlines()] == [1]
 
 
+def test_the_drivers_keep_what_is_done_continue_what_was_killed_and_refuse_other_settings(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """circumspect-demo and circumspect-experiment train through train_or_continue, and the
+    experiment evaluates through evaluate_once: run again after a kill, they keep what is done
+    and continue what was cut short, bit for bit, and refuse what other settings left."""
+    import circumspect_train.train as train_module
+    from circumspect_train.evaluate import EvalArgs
+    from circumspect_train.experiment import EVALUATED, evaluate_once
+
+    torch.set_num_threads(1)
+    straight_dir = train(tiny_args(tmp_path, run_name="straight", updates=4, checkpoint_every=2))
+    straight = checkpoint.load(straight_dir / "checkpoint.pt")
+    args = tiny_args(tmp_path, run_name="driven", updates=4, checkpoint_every=2)
+    save = train_module._save_checkpoint
+
+    def save_then_die(*a: object, **kw: object) -> None:  # killed right after the checkpoint at update 2
+        save(*a, **kw)  # type: ignore[arg-type]
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "_save_checkpoint", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train_module.train_or_continue(args)
+    monkeypatch.setattr(train_module, "_save_checkpoint", save)
+    path = Path(args.runs_dir) / "driven" / "checkpoint.pt"
+    assert checkpoint.load(path)["state"]["update"] == 2
+    capfd.readouterr()
+
+    run_dir, how = train_module.train_or_continue(dataclasses.replace(args, progress=True))  # progress: not a setting
+    assert how == "continued" and "at update 2 of 4" in capfd.readouterr().err
+    resumed = checkpoint.load(path)
+    assert resumed["state"]["update"] == 4 and resumed["state"]["code"] == checkpoint.code_fingerprint()
+    for key, value in straight["model"].items():
+        torch.testing.assert_close(resumed["model"][key], value, rtol=0, atol=1e-6, msg=key)
+
+    before = path.read_bytes()
+    assert train_module.train_or_continue(args) == (run_dir, "kept")
+    assert path.read_bytes() == before
+    capfd.readouterr()
+
+    # The experiment's evaluations: kept while checkpoint and arguments are the same.
+    out = tmp_path / "eval"
+    eval_args = EvalArgs(checkpoint=str(path), out=str(out), policies=("static+1",), episodes=2, num_envs=2,
+                         replicates=10, threads=1, progress=False)  # fmt: skip
+    assert evaluate_once(eval_args)
+    episodes = (out / "episodes.csv").read_bytes()
+    assert json.loads((out / EVALUATED).read_text())["checkpoint_sha256"]
+    assert not evaluate_once(dataclasses.replace(eval_args, progress=True))
+    assert (out / "episodes.csv").read_bytes() == episodes
+    assert evaluate_once(dataclasses.replace(eval_args, episodes=4))  # other arguments: evaluated again
+    assert len((out / "episodes.csv").read_text().splitlines()) == 1 + 4 * STEPS
+    assert evaluate_once(dataclasses.replace(eval_args, episodes=4), fresh=True)
+
+    # A run of other settings or other code is trained again, not continued or kept.
+    assert train_module.train_or_continue(dataclasses.replace(args, lr=0.5)) == (run_dir, "trained")
+    assert re.search(r"other settings \(lr: 0\.\d+ there, 0\.5 now\): training again", capfd.readouterr().err)
+    assert checkpoint.load(path)["state"]["args"]["lr"] == 0.5
+    assert evaluate_once(dataclasses.replace(eval_args, episodes=4))  # a new checkpoint: evaluated again
+    monkeypatch.setattr(checkpoint, "code_fingerprint", lambda: "edited")
+    assert train_module.train_or_continue(dataclasses.replace(args, lr=0.5)) == (run_dir, "trained")
+    assert "the code (circumspect or circumspect_train changed since)" in capfd.readouterr().err
+    monkeypatch.undo()
+    assert train_module.train_or_continue(args, fresh=True) == (run_dir, "trained")
+    assert checkpoint.load(path)["state"]["args"]["lr"] == args.lr
+
+
 def test_the_weight_average_follows_the_trained_weights_and_changes_nothing_else(tmp_path: Path) -> None:
     from circumspect_train.evaluate import load_trained
 
@@ -738,10 +805,9 @@ def test_mismatched_checkpoint_raises_checkpoint_error(tmp_path: Path) -> None:
 
 def test_demo_quick(tmp_path: Path) -> None:
     out = tmp_path / "results"
-    proc = run_module(
-        ["-m", "circumspect_train.demo", "--quick", "--out", str(out), "--runs-dir",
-         str(tmp_path / "runs"), "--no-progress", "--threads", "1", "--resolution", "32"]
-    )  # fmt: skip
+    argv = ["-m", "circumspect_train.demo", "--quick", "--out", str(out), "--runs-dir",
+            str(tmp_path / "runs"), "--no-progress", "--threads", "1", "--resolution", "32"]  # fmt: skip
+    proc = run_module(argv)
     for setup in ("plain", "occluder"):
         rows = read_success_csv(out / setup / "success.csv")
         assert len(rows) == 1 + 6 * 4
@@ -751,7 +817,12 @@ def test_demo_quick(tmp_path: Path) -> None:
         assert len(episodes) == 1 + 6 * 4 * 4  # policies × episodes × frames
     summary = read_success_csv(out / "summary.csv")
     assert len(summary) == 1 + 2 * 6 * 2
-    assert "demo finished" in proc.stdout
+    assert "demo finished" in proc.stdout and proc.stdout.count("trained 3 updates in") == 2
+    # Run again, it keeps both finished training runs and evaluates them again: the same numbers.
+    again = run_module(argv)
+    assert again.stdout.count("kept the finished run of 3 updates") == 2
+    assert {s["train_run"] for s in json.loads((out / "summary.json").read_text())["setups"].values()} == {"kept"}
+    assert read_success_csv(out / "summary.csv") == summary
 
 
 def test_envs_render_in_the_submitting_thread_unless_the_user_says_otherwise() -> None:

@@ -8,6 +8,8 @@ and removes the partial file. A checkpoint that does not fit the model raises
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import shutil
 from pathlib import Path
@@ -56,6 +58,26 @@ def save(
             f"cannot write the checkpoint {tmp} ({free / 2**20:.1f} MiB free there; {exc}); {kept}. "
             "Free some space and run the same command with --resume."
         ) from exc
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """What identifies the code that trains and renders, stored in every checkpoint's state
+    (``"code"``): a sha256 over the sources of ``circumspect_train`` and of ``circumspect``'s
+    Python package, and the size and modification time of its compiled extension (hashing that
+    one, 80 MB, would cost every training process a third of a second). A rebuilt or
+    reinstalled wheel, or an edited source file, gives another fingerprint."""
+    import circumspect
+    import circumspect._core
+
+    digest = hashlib.sha256()
+    for package in (Path(__file__).parent, Path(circumspect.__file__).parent):
+        for source in sorted(package.rglob("*.py")):
+            digest.update(f"{package.name}/{source.relative_to(package)}\0".encode())
+            digest.update(source.read_bytes())
+    core = os.stat(circumspect._core.__file__)
+    digest.update(f"_core\0{core.st_size}\0{core.st_mtime_ns}".encode())
+    return digest.hexdigest()
 
 
 def load(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:

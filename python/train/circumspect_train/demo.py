@@ -23,7 +23,7 @@ from typing import Any
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import EnvArgs
 from circumspect_train.evaluate import POLICIES, EvalArgs, evaluate, format_table
-from circumspect_train.train import Args, run_name, train
+from circumspect_train.train import Args, run_name, train_or_continue, training_line
 
 DEMO_UPDATES = 400
 """Training updates per setup in the demo (16 episodes of 14 frames each)."""
@@ -59,6 +59,11 @@ class DemoArgs(EnvArgs):
     """Tiny run (a few updates, short episodes) to check the pipeline."""
     progress: bool = True
     """Show progress bars."""
+    resume: bool = True
+    """Keep what an earlier demo with the same settings and code left in ``runs_dir``: a
+    finished training run is kept, and a killed one continues from its last checkpoint (a run
+    of other settings or code is trained again; the evaluation always runs);
+    ``--no-resume`` trains from the start."""
 
 
 def run_demo(args: DemoArgs) -> dict[str, Any]:
@@ -87,7 +92,7 @@ def run_demo(args: DemoArgs) -> dict[str, Any]:
             threads=args.threads,
             progress=args.progress,
         )
-        run_dir = train(train_args)
+        run_dir, how = train_or_continue(train_args, fresh=not args.resume)
         t_train = time.perf_counter() - t0
         results = evaluate(
             EvalArgs(
@@ -109,10 +114,8 @@ def run_demo(args: DemoArgs) -> dict[str, Any]:
         results["train_seconds"] = t_train
         results["eval_seconds"] = time.perf_counter() - t0 - t_train
         summary["setups"][setup] = results
-        print(
-            f"\n{setup}: trained {train_summary['updates']} updates in {t_train:.0f} s "
-            f"({train_summary['episodes_per_s']:.1f} episodes/s), evaluated in {results['eval_seconds']:.0f} s"
-        )
+        results["train_run"] = how
+        print(f"\n{setup}: {training_line(how, train_summary, t_train)}, evaluated in {results['eval_seconds']:.0f} s")
         print(format_table(results))
     summary["seconds"] = time.perf_counter() - started
     out.mkdir(parents=True, exist_ok=True)

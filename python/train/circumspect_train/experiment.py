@@ -12,6 +12,11 @@ episodes for every policy of a seed; each seed its own episodes), and writes per
   batches within each, with Holm's correction across the baselines;
 - ``success.png`` and ``delta.png`` with those bands.
 
+Run again after a kill (or to redraw the figures), the same command keeps what is done: the
+finished seeds' runs and evaluations are kept, and a killed run continues from its last
+checkpoint (``--no-resume`` starts over). A run left by other settings or other code is
+trained again, and an evaluation of another checkpoint or of other arguments runs again.
+
 About 60 minutes on the 2-core VM with the defaults (docs/benchmarks.md, "Experiment"). It
 does not tune anything: settings come from the validation split, and this reports on the
 test split.
@@ -19,6 +24,7 @@ test split.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -40,7 +46,7 @@ from circumspect_train.evaluate import (
     read_episodes,
 )
 from circumspect_train.plots import plot_delta, plot_success
-from circumspect_train.train import Args, run_name, train
+from circumspect_train.train import Args, train_or_continue, training_line
 
 
 @dataclass
@@ -67,6 +73,12 @@ class ExperimentArgs(EnvArgs):
     """Bootstrap replicates."""
     progress: bool = True
     """Show progress bars."""
+    resume: bool = True
+    """Keep what an earlier experiment with the same settings and code left in ``runs_dir`` and
+    ``out``: finished training runs and their evaluations are kept, and a killed run continues
+    from its last checkpoint, so a kill costs at most a quarter of one seed's training (a run
+    of other settings or code is trained again); ``--no-resume`` trains and evaluates every
+    seed again."""
 
 
 def combine(per_seed: list[dict[str, dict[str, np.ndarray]]], num_envs: int, replicates: int) -> dict[str, Any]:
@@ -131,6 +143,27 @@ def format_summary(setup: str, summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+EVALUATED = "evaluated.json"
+"""The file in a seed's directory that says which checkpoint and arguments its outputs are of."""
+
+
+def evaluate_once(args: EvalArgs, fresh: bool = False) -> bool:
+    """Evaluate, unless ``args.out`` already holds this evaluation (the same arguments and a
+    checkpoint with the same bytes, as :data:`EVALUATED` records once every output is
+    written) and not ``fresh``. Returns whether it evaluated."""
+    marker = Path(args.out) / EVALUATED
+    record = {k: v for k, v in asdict(args).items() if k != "progress"}
+    record["checkpoint_sha256"] = hashlib.sha256(Path(args.checkpoint).read_bytes()).hexdigest()
+    record = json.loads(json.dumps(record))
+    if not fresh and marker.is_file() and json.loads(marker.read_text()) == record:
+        print(f"{args.out}: evaluated with the same checkpoint and settings, kept", flush=True)
+        return False
+    marker.unlink(missing_ok=True)  # outputs being rewritten are not the recorded ones any more
+    evaluate(args)
+    marker.write_text(json.dumps(record, indent=2))
+    return True
+
+
 def run_experiment(args: ExperimentArgs) -> dict[str, Any]:
     """Train and evaluate every seed of every setup; returns {setup: summary}."""
     out = Path(args.out)
@@ -147,18 +180,20 @@ def run_experiment(args: ExperimentArgs) -> dict[str, Any]:
                 updates=args.updates, eps_decay=args.eps_end ** (1.0 / args.updates),
                 checkpoint_every=max(1, args.updates // 4), threads=args.threads, progress=args.progress,
             )  # fmt: skip
-            run_dir = train(train_args)
-            train_rates.append(json.loads((run_dir / "train_summary.json").read_text())["episodes_per_s"])
+            t0 = time.perf_counter()
+            run_dir, how = train_or_continue(train_args, fresh=not args.resume)
+            train_summary = json.loads((run_dir / "train_summary.json").read_text())
+            print(f"{run_dir}: {training_line(how, train_summary, time.perf_counter() - t0)}", flush=True)
+            train_rates.append(train_summary["episodes_per_s"])
             seed_dir = out / setup / f"seed{seed}"
-            evaluate(
-                EvalArgs(
-                    checkpoint=str(Path(args.runs_dir) / run_name(train_args) / "checkpoint.pt"), out=str(seed_dir),
-                    policies=POLICIES, episodes=per_seed_episodes, num_envs=num_envs, seed=k,
-                    trajectories=4 if k == 0 else 0,
-                    threads=args.threads, progress=args.progress, replicates=500,
-                    title=f"{setup} setup, seed {seed}, test split",
-                )
+            eval_args = EvalArgs(
+                checkpoint=str(run_dir / "checkpoint.pt"), out=str(seed_dir),
+                policies=POLICIES, episodes=per_seed_episodes, num_envs=num_envs, seed=k,
+                trajectories=4 if k == 0 else 0,
+                threads=args.threads, progress=args.progress, replicates=500,
+                title=f"{setup} setup, seed {seed}, test split",
             )  # fmt: skip
+            evaluate_once(eval_args, fresh=not args.resume)
             per_seed.append(read_episodes(seed_dir / "episodes.csv"))
         summary = combine(per_seed, num_envs, args.replicates)
         summary["train_episodes_per_s"] = train_rates

@@ -335,6 +335,51 @@ def train(args: Args) -> Path:
         return _train(args, ranks, device, run_dir)
 
 
+# Fields that say how a run is watched or cut short, not what it computes: a driver may pick a
+# run up with other values of them.
+_NOT_SETTINGS = ("resume", "progress", "max_minutes")
+
+
+def train_or_continue(args: Args, fresh: bool = False) -> tuple[Path, str]:
+    """:func:`train`, or pick up what an earlier call with the same settings and code
+    (:func:`checkpoint.code_fingerprint`) left in the run directory: a finished run is kept,
+    a killed one continues from its last checkpoint (what an unbroken run would have given,
+    bit for bit). A run of other settings or code there is trained again from the start,
+    and so is every run with ``fresh``. ``circumspect-demo`` and ``circumspect-experiment``
+    train through this. Returns the run directory and ``"trained"``, ``"continued"`` or
+    ``"kept"``."""
+    run_dir = Path(args.runs_dir) / run_name(args)
+    ckpt_path = run_dir / "checkpoint.pt"
+    if fresh or not ckpt_path.is_file():
+        return train(args), "trained"
+    state = checkpoint.load(ckpt_path)["state"]
+    saved, wanted = _settings(state["args"]), _settings(asdict(args))
+    changed = [f"{k}: {saved.get(k)!r} there, {wanted.get(k)!r} now" for k in wanted if saved.get(k) != wanted.get(k)]
+    if state.get("code") != checkpoint.code_fingerprint():
+        changed.append("the code (circumspect or circumspect_train changed since)")
+    if changed:
+        print(f"{run_dir} is a run of other settings ({'; '.join(changed[:4])}): training again", file=sys.stderr)
+        return train(args), "trained"
+    if state["update"] >= args.updates and (run_dir / "train_summary.json").is_file():
+        print(f"{run_dir}: finished with the same settings and code, kept (--no-resume trains again)", file=sys.stderr)
+        return run_dir, "kept"
+    return train(dataclasses.replace(args, resume=True)), "continued"
+
+
+def training_line(how: str, summary: dict[str, Any], seconds: float) -> str:
+    """What a driver says of a training run that :func:`train_or_continue` ``how`` handled."""
+    rate = summary["episodes_per_s"]
+    if how == "kept":
+        return f"kept the finished run of {summary['updates']} updates (it trained at {rate:.1f} episodes/s)"
+    done = "trained" if how == "trained" else "continued the killed run to"
+    return f"{done} {summary['updates']} updates in {seconds:.0f} s ({rate:.1f} episodes/s)"
+
+
+def _settings(args: dict[str, Any]) -> dict[str, Any]:
+    """A run's arguments without :data:`_NOT_SETTINGS`, tuples as lists (as JSON has them)."""
+    return {k: v for k, v in json.loads(json.dumps(args)).items() if k not in _NOT_SETTINGS}
+
+
 def _check_args(args: Args) -> None:
     """Reject arguments no run can start with."""
     if args.num_envs < 2:
@@ -623,6 +668,7 @@ def _save_checkpoint(
             "q_replay": replays if replay is not None else None,
             "args": asdict(args),
             "world_size": ranks.world_size,
+            "code": checkpoint.code_fingerprint(),
         }
         kept = None if average is None else average.state()
         checkpoint.save(run_dir / "checkpoint.pt", model, model.config, optimizer, state, kept)
