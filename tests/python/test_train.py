@@ -568,12 +568,13 @@ def test_resume_continues_the_same_run(tmp_path: Path) -> None:
     assert [json.loads(line)["update"] for line in (again / "metrics.jsonl").read_text().splitlines()] == [1]
 
 
-def test_the_drivers_keep_what_is_done_continue_what_was_killed_and_refuse_other_settings(
+def test_the_drivers_keep_what_is_done_continue_what_was_killed_and_retrain_other_settings(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
 ) -> None:
     """circumspect-demo and circumspect-experiment train through train_or_continue, and the
     experiment evaluates through evaluate_once: run again after a kill, they keep what is done
-    and continue what was cut short, bit for bit, and refuse what other settings left."""
+    and continue what was cut short, bit for bit, and train again what other settings or code
+    left."""
     import circumspect_train.train as train_module
     from circumspect_train.evaluate import EvalArgs
     from circumspect_train.experiment import EVALUATED, evaluate_once
@@ -820,7 +821,7 @@ def test_demo_quick(tmp_path: Path) -> None:
     assert "demo finished" in proc.stdout and proc.stdout.count("trained 3 updates in") == 2
     # Run again, it keeps both finished training runs and evaluates them again: the same numbers.
     again = run_module(argv)
-    assert again.stdout.count("kept the finished run of 3 updates") == 2
+    assert again.stdout.count("kept the finished run of 3 updates of the same settings and code") == 2
     assert {s["train_run"] for s in json.loads((out / "summary.json").read_text())["setups"].values()} == {"kept"}
     assert read_success_csv(out / "summary.csv") == summary
 

@@ -361,7 +361,6 @@ def train_or_continue(args: Args, fresh: bool = False) -> tuple[Path, str]:
         print(f"{run_dir} is a run of other settings ({'; '.join(changed[:4])}): training again", file=sys.stderr)
         return train(args), "trained"
     if state["update"] >= args.updates and (run_dir / "train_summary.json").is_file():
-        print(f"{run_dir}: finished with the same settings and code, kept (--no-resume trains again)", file=sys.stderr)
         return run_dir, "kept"
     return train(dataclasses.replace(args, resume=True)), "continued"
 
@@ -370,7 +369,10 @@ def training_line(how: str, summary: dict[str, Any], seconds: float) -> str:
     """What a driver says of a training run that :func:`train_or_continue` ``how`` handled."""
     rate = summary["episodes_per_s"]
     if how == "kept":
-        return f"kept the finished run of {summary['updates']} updates (it trained at {rate:.1f} episodes/s)"
+        return (
+            f"kept the finished run of {summary['updates']} updates of the same settings and code "
+            f"(it trained at {rate:.1f} episodes/s; --no-resume trains again)"
+        )
     done = "trained" if how == "trained" else "continued the killed run to"
     return f"{done} {summary['updates']} updates in {seconds:.0f} s ({rate:.1f} episodes/s)"
 
