@@ -17,7 +17,7 @@ finished seeds' runs and evaluations are kept, and a killed run continues from i
 checkpoint (``--no-resume`` starts over). A run left by other settings or other code is
 trained again, and an evaluation of another checkpoint or of other arguments runs again.
 
-About 60 minutes on the 2-core VM with the defaults (docs/benchmarks.md, "Experiment"). It
+71 to 91 minutes on a 2-core VM with the defaults (docs/benchmarks.md, "Experiment"). It
 does not tune anything: settings come from the validation split, and this reports on the
 test split.
 """
