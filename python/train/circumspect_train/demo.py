@@ -23,6 +23,7 @@ from typing import Any
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import EnvArgs
 from circumspect_train.evaluate import POLICIES, EvalArgs, evaluate, format_table
+from circumspect_train.jobs import run_jobs
 from circumspect_train.train import Args, run_name, train_or_continue, training_line
 
 DEMO_UPDATES = 400
@@ -57,6 +58,11 @@ class DemoArgs(EnvArgs):
     """Seeds of the random policy (its results are their mean)."""
     quick: bool = False
     """Tiny run (a few updates, short episodes) to check the pipeline."""
+    threads: int = 1
+    """Torch intra-op CPU threads of each setup's process (the numbers depend on it)."""
+    jobs: int = 2
+    """Setups trained and evaluated at once, each in a process of its own (the numbers do
+    not depend on it; ``--jobs 1`` runs them one after the other)."""
     progress: bool = True
     """Show progress bars."""
     resume: bool = True
@@ -67,55 +73,17 @@ class DemoArgs(EnvArgs):
 
 
 def run_demo(args: DemoArgs) -> dict[str, Any]:
-    """Train and evaluate every setup; returns {setup: eval results}."""
+    """Train and evaluate every setup (up to ``args.jobs`` at once); returns {setup: eval results}."""
     if args.quick:
         args.updates, args.num_envs, args.steps, args.eval_episodes = 3, 2, 4, 4
     out = Path(args.out)
     summary: dict[str, Any] = {"args": asdict(args), "setups": {}}
     started = time.perf_counter()
-    for setup in args.setups:
-        t0 = time.perf_counter()
-        train_args = Args(
-            exp_name="demo",
-            runs_dir=args.runs_dir,
-            seed=args.seed,
-            setup=setup,
-            preset=args.preset,
-            max_objects=args.max_objects,
-            resolution=args.resolution,
-            steps=args.steps,
-            num_envs=args.num_envs,
-            updates=args.updates,
-            eps_decay=args.eps_end ** (1.0 / max(1, args.updates)),
-            q_target=args.q_target,
-            checkpoint_every=max(1, args.updates // 4),
-            threads=args.threads,
-            progress=args.progress,
-        )
-        run_dir, how = train_or_continue(train_args, fresh=not args.resume)
-        t_train = time.perf_counter() - t0
-        results = evaluate(
-            EvalArgs(
-                checkpoint=str(Path(args.runs_dir) / run_name(train_args) / "checkpoint.pt"),
-                out=str(out / setup),
-                policies=POLICIES,
-                episodes=args.eval_episodes,
-                num_envs=min(16, args.eval_episodes),
-                seed=args.eval_seed,
-                random_seeds=args.random_seeds,
-                trajectories=0 if args.quick else 4,
-                threads=args.threads,
-                title=f"{setup} setup, {args.resolution}×{args.resolution}, test split",
-                progress=args.progress,
-            )
-        )
-        train_summary = json.loads((run_dir / "train_summary.json").read_text())
-        results["train"] = train_summary
-        results["train_seconds"] = t_train
-        results["eval_seconds"] = time.perf_counter() - t0 - t_train
+    done = run_jobs(_train_and_evaluate, [(args, setup) for setup in args.setups], args.jobs)
+    for setup, results in zip(args.setups, done, strict=True):
         summary["setups"][setup] = results
-        results["train_run"] = how
-        print(f"\n{setup}: {training_line(how, train_summary, t_train)}, evaluated in {results['eval_seconds']:.0f} s")
+        trained = training_line(results["train_run"], results["train"], results["train_seconds"])
+        print(f"\n{setup}: {trained}, evaluated in {results['eval_seconds']:.0f} s")
         print(format_table(results))
     summary["seconds"] = time.perf_counter() - started
     out.mkdir(parents=True, exist_ok=True)
@@ -129,6 +97,51 @@ def run_demo(args: DemoArgs) -> dict[str, Any]:
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"\ndemo finished in {summary['seconds']:.0f} s; results in {out}/")
     return summary
+
+
+def _train_and_evaluate(job: tuple[DemoArgs, str]) -> dict[str, Any]:
+    """One setup of the demo: train (or keep, or continue) its model, then evaluate it."""
+    args, setup = job
+    t0 = time.perf_counter()
+    train_args = Args(
+        exp_name="demo",
+        runs_dir=args.runs_dir,
+        seed=args.seed,
+        setup=setup,
+        preset=args.preset,
+        max_objects=args.max_objects,
+        resolution=args.resolution,
+        steps=args.steps,
+        num_envs=args.num_envs,
+        updates=args.updates,
+        eps_decay=args.eps_end ** (1.0 / max(1, args.updates)),
+        q_target=args.q_target,
+        checkpoint_every=max(1, args.updates // 4),
+        threads=args.threads,
+        progress=args.progress,
+    )
+    run_dir, how = train_or_continue(train_args, fresh=not args.resume)
+    t_train = time.perf_counter() - t0
+    results = evaluate(
+        EvalArgs(
+            checkpoint=str(Path(args.runs_dir) / run_name(train_args) / "checkpoint.pt"),
+            out=str(Path(args.out) / setup),
+            policies=POLICIES,
+            episodes=args.eval_episodes,
+            num_envs=min(16, args.eval_episodes),
+            seed=args.eval_seed,
+            random_seeds=args.random_seeds,
+            trajectories=0 if args.quick else 4,
+            threads=args.threads,
+            title=f"{setup} setup, {args.resolution}×{args.resolution}, test split",
+            progress=args.progress,
+        )
+    )
+    results["train"] = json.loads((run_dir / "train_summary.json").read_text())
+    results["train_seconds"] = t_train
+    results["eval_seconds"] = time.perf_counter() - t0 - t_train
+    results["train_run"] = how
+    return results
 
 
 def main(argv: list[str] | None = None) -> None:

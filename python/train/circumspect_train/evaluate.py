@@ -49,7 +49,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 import circumspect as cs
 from circumspect_train import checkpoint, output_lock, stats, streams
@@ -65,6 +64,7 @@ from circumspect_train.envs import (
     visit,
 )
 from circumspect_train.geometry import Rig, Visits
+from circumspect_train.jobs import progress_bar
 from circumspect_train.model import ModelState, SceneModel, StepOutput
 from circumspect_train.plots import plot_delta, plot_success, plot_trajectories
 
@@ -215,7 +215,7 @@ def evaluate_policy(
     actions_taken = np.zeros((n, steps - 1), dtype=np.int64)
     metrics: dict[str, np.ndarray] = {}
     trajectories: list[dict[str, Any]] = []
-    for r in tqdm(range(rounds), desc=policy, disable=not progress, leave=False):
+    for r in progress_bar(range(rounds), desc=policy, disable=not progress, leave=False):
         obs, labels = env.reset(seed=seed) if r == 0 else env.reset()
         rows = slice(r * batch, (r + 1) * batch)
         state: ModelState | None = None

@@ -45,6 +45,7 @@ from circumspect_train.evaluate import (
     evaluate,
     read_episodes,
 )
+from circumspect_train.jobs import run_jobs
 from circumspect_train.plots import plot_delta, plot_success
 from circumspect_train.train import Args, train_or_continue, training_line
 
@@ -71,6 +72,11 @@ class ExperimentArgs(EnvArgs):
     """Test episodes per policy and setup, split evenly over the seeds (whole batches)."""
     replicates: int = 2000
     """Bootstrap replicates."""
+    threads: int = 1
+    """Torch intra-op CPU threads of each seed's process (the numbers depend on it)."""
+    jobs: int = 2
+    """Seeds trained and evaluated at once, each in a process of its own (the numbers do not
+    depend on it; ``--jobs 1`` runs them one after the other)."""
     progress: bool = True
     """Show progress bars."""
     resume: bool = True
@@ -165,40 +171,20 @@ def evaluate_once(args: EvalArgs, fresh: bool = False) -> bool:
 
 
 def run_experiment(args: ExperimentArgs) -> dict[str, Any]:
-    """Train and evaluate every seed of every setup; returns {setup: summary}."""
+    """Train and evaluate every seed of every setup (up to ``args.jobs`` at once); returns
+    {setup: summary}."""
     out = Path(args.out)
-    num_envs = args.num_envs
-    per_seed_episodes = num_envs * max(1, round(args.episodes / len(args.seeds) / num_envs))
     started = time.perf_counter()
-    result: dict[str, Any] = {"args": asdict(args), "episodes_per_seed": per_seed_episodes, "setups": {}}
+    result: dict[str, Any] = {"args": asdict(args), "episodes_per_seed": per_seed_episodes(args), "setups": {}}
+    runs = [(setup, k) for setup in args.setups for k in range(len(args.seeds))]
+    rates = run_jobs(_train_and_evaluate, [(args, setup, k) for setup, k in runs], args.jobs)
+    train_rates = dict(zip(runs, rates, strict=True))
     for setup in args.setups:
-        per_seed, train_rates = [], []
-        for k, seed in enumerate(args.seeds):
-            train_args = Args(
-                exp_name="experiment", runs_dir=args.runs_dir, seed=seed, setup=setup, preset=args.preset,
-                resolution=args.resolution, steps=args.steps, num_envs=num_envs, max_objects=args.max_objects,
-                updates=args.updates, eps_decay=args.eps_end ** (1.0 / args.updates),
-                checkpoint_every=max(1, args.updates // 4), threads=args.threads, progress=args.progress,
-            )  # fmt: skip
-            t0 = time.perf_counter()
-            run_dir, how = train_or_continue(train_args, fresh=not args.resume)
-            train_summary = json.loads((run_dir / "train_summary.json").read_text())
-            print(f"{run_dir}: {training_line(how, train_summary, time.perf_counter() - t0)}", flush=True)
-            train_rates.append(train_summary["episodes_per_s"])
-            seed_dir = out / setup / f"seed{seed}"
-            eval_args = EvalArgs(
-                checkpoint=str(run_dir / "checkpoint.pt"), out=str(seed_dir),
-                policies=POLICIES, episodes=per_seed_episodes, num_envs=num_envs, seed=k,
-                trajectories=4 if k == 0 else 0,
-                threads=args.threads, progress=args.progress, replicates=500,
-                title=f"{setup} setup, seed {seed}, test split",
-            )  # fmt: skip
-            evaluate_once(eval_args, fresh=not args.resume)
-            per_seed.append(read_episodes(seed_dir / "episodes.csv"))
-        summary = combine(per_seed, num_envs, args.replicates)
-        summary["train_episodes_per_s"] = train_rates
+        per_seed = [read_episodes(out / setup / f"seed{seed}" / "episodes.csv") for seed in args.seeds]
+        summary = combine(per_seed, args.num_envs, args.replicates)
+        summary["train_episodes_per_s"] = [train_rates[setup, k] for k in range(len(args.seeds))]
         result["setups"][setup] = summary
-        title = f"{setup} setup, {len(args.seeds)} seeds × {per_seed_episodes} test episodes"
+        title = f"{setup} setup, {len(args.seeds)} seeds × {result['episodes_per_seed']} test episodes"
         policies = summary["policies"]
         plot_success({p: (e["success"], e["success_band"]) for p, e in policies.items()}, out / setup / "success.png",
                      title)  # fmt: skip
@@ -209,6 +195,38 @@ def run_experiment(args: ExperimentArgs) -> dict[str, Any]:
     (out / "experiment.json").write_text(json.dumps(result, indent=2))
     print(f"\nexperiment finished in {result['seconds'] / 60:.1f} min; results in {out}/")
     return result
+
+
+def per_seed_episodes(args: ExperimentArgs) -> int:
+    """Test episodes per seed: ``args.episodes`` split evenly over the seeds, in whole batches."""
+    return args.num_envs * max(1, round(args.episodes / len(args.seeds) / args.num_envs))
+
+
+def _train_and_evaluate(run: tuple[ExperimentArgs, str, int]) -> float:
+    """Seed ``args.seeds[k]`` of ``setup``: train (or keep, or continue) its model, then
+    evaluate it into ``<out>/<setup>/seed<seed>/`` (or keep that evaluation). Returns its
+    training speed, episodes/s."""
+    args, setup, k = run
+    seed = args.seeds[k]
+    train_args = Args(
+        exp_name="experiment", runs_dir=args.runs_dir, seed=seed, setup=setup, preset=args.preset,
+        resolution=args.resolution, steps=args.steps, num_envs=args.num_envs, max_objects=args.max_objects,
+        updates=args.updates, eps_decay=args.eps_end ** (1.0 / args.updates),
+        checkpoint_every=max(1, args.updates // 4), threads=args.threads, progress=args.progress,
+    )  # fmt: skip
+    t0 = time.perf_counter()
+    run_dir, how = train_or_continue(train_args, fresh=not args.resume)
+    train_summary = json.loads((run_dir / "train_summary.json").read_text())
+    print(f"{run_dir}: {training_line(how, train_summary, time.perf_counter() - t0)}", flush=True)
+    eval_args = EvalArgs(
+        checkpoint=str(run_dir / "checkpoint.pt"), out=str(Path(args.out) / setup / f"seed{seed}"),
+        policies=POLICIES, episodes=per_seed_episodes(args), num_envs=args.num_envs, seed=k,
+        trajectories=4 if k == 0 else 0,
+        threads=args.threads, progress=args.progress, replicates=500,
+        title=f"{setup} setup, seed {seed}, test split",
+    )  # fmt: skip
+    evaluate_once(eval_args, fresh=not args.resume)
+    return float(train_summary["episodes_per_s"])
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -31,7 +31,6 @@ import torch
 from torch import distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.tensorboard import SummaryWriter
-from tqdm import tqdm
 
 import circumspect as cs
 from circumspect_train import checkpoint, output_lock, rl, streams
@@ -46,6 +45,7 @@ from circumspect_train.envs import (
     scene_seed,
     sweep_actions,
 )
+from circumspect_train.jobs import progress_bar
 from circumspect_train.model import ModelConfig, SceneModel, model_config
 from circumspect_train.rollout import Episode, q_target_correlation, run_episode, view_cache_hit_share
 
@@ -456,7 +456,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0, "total": 0.0}
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="env") if len(envs) > 1 else None
     started = time.perf_counter()
-    bar = tqdm(
+    bar = progress_bar(
         range(start_update, args.updates),
         initial=start_update,
         total=args.updates,
