@@ -159,3 +159,36 @@ def test_the_lock_error_names_the_directory_and_the_holder(tmp_path: Path) -> No
         holder.communicate()
     with output_lock.exclusive(tmp_path, "evaluation"):  # released by the OS with the process
         pass
+
+
+def _job_where(item: int) -> tuple[int, int | None, int]:
+    """A job for run_jobs: which process and progress line ran it, and its result."""
+    from circumspect_train import jobs
+
+    time.sleep(0.2)  # long enough that the second worker takes the second job
+    return os.getpid(), jobs._slot, item * item
+
+
+def _job_failing(item: str) -> str:
+    """Job "fail" raises at once; any other waits, then leaves a file named after it."""
+    if item == "fail":
+        raise ValueError("this job failed")
+    time.sleep(1.0)
+    Path(item).write_text("done")
+    return item
+
+
+def test_run_jobs_runs_jobs_in_their_own_processes_in_order_and_raises_once_all_ended(tmp_path: Path) -> None:
+    from circumspect_train.jobs import run_jobs
+
+    ran = run_jobs(_job_where, [1, 2, 3, 4], jobs=2)
+    assert [r[2] for r in ran] == [1, 4, 9, 16]  # the items' order, whichever finished first
+    pids = {r[0] for r in ran}
+    assert len(pids) == 2 and os.getpid() not in pids
+    assert {r[1] for r in ran} == {0, 1}  # each worker draws its bars on a line of its own
+    here = run_jobs(_job_where, [1, 2], jobs=1)
+    assert [(r[0], r[1], r[2]) for r in here] == [(os.getpid(), None, 1), (os.getpid(), None, 4)]
+    other = tmp_path / "other-job"
+    with pytest.raises(ValueError, match="this job failed"):
+        run_jobs(_job_failing, ["fail", str(other)], jobs=2)
+    assert other.read_text() == "done"  # the other job was not cut short

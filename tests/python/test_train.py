@@ -121,7 +121,10 @@ def test_every_command_takes_the_shared_env_flags_with_one_meaning() -> None:
     assert set(batch) == {"num_envs", "threads"} and set(shared) == set(batch) | {"steps", "resolution", "max_objects"}
     for cls in (Args, BenchArgs, DemoArgs, ExperimentArgs):
         own = flags(cls)
-        assert {k: own[k] for k in shared} == shared, cls.__name__  # same default, same help text
+        assert {k: own[k][1] for k in shared} == {k: v[1] for k, v in shared.items()}, cls.__name__  # same help
+        drivers = cls in (DemoArgs, ExperimentArgs)  # their jobs run side by side, one torch thread each
+        defaults = {k: v[0] for k, v in shared.items()} | ({"threads": 1} if drivers else {})
+        assert {k: own[k][0] for k in shared} == defaults, cls.__name__
     own = flags(EvalArgs)
     assert {k: own[k] for k in batch} == batch
     assert not {"steps", "resolution", "max_objects"} & set(own)  # evaluation reads them from the checkpoint
@@ -819,8 +822,9 @@ def test_demo_quick(tmp_path: Path) -> None:
     summary = read_success_csv(out / "summary.csv")
     assert len(summary) == 1 + 2 * 6 * 2
     assert "demo finished" in proc.stdout and proc.stdout.count("trained 3 updates in") == 2
-    # Run again, it keeps both finished training runs and evaluates them again: the same numbers.
-    again = run_module(argv)
+    # Run again, one setup after the other in this process (the first run had a process per
+    # setup): it keeps both finished training runs and evaluates them again, to the same numbers.
+    again = run_module([*argv, "--jobs", "1"])
     assert again.stdout.count("kept the finished run of 3 updates of the same settings and code") == 2
     assert {s["train_run"] for s in json.loads((out / "summary.json").read_text())["setups"].values()} == {"kept"}
     assert read_success_csv(out / "summary.csv") == summary

@@ -5,10 +5,12 @@ scenes for a fixed number of updates, evaluates random (3 seeds), static +1/+2/+
 oracle on the same 512 test-split episodes, and writes ``results/<setup>/`` (episodes.csv, actions.csv,
 success.csv, streams.csv, eval.json, success.png, delta.png, trajectories.png) plus
 ``results/summary.csv`` / ``summary.json``, and prints the tables with the greedy policy's
-paired differences. It does a fixed amount of work, so a seed gives the same numbers on every
-run on one machine (other CPU types train other models: docs/learning.md) and a slower machine
-takes longer rather than training less; a 2-core VM at full speed takes 12-15 minutes
-(docs/benchmarks.md, "Demo"). ``--quick`` runs a few updates and episodes only (for tests).
+paired differences. The two setups run side by side, each in a process of its own with one
+torch thread (``--jobs``, ``--threads``). It does a fixed amount of work, so a seed gives the
+same numbers on every run on one machine, with any ``--jobs`` (other CPU types train other
+models: docs/learning.md), and a slower machine takes longer rather than training less; the
+2-core VM took 11 minutes (docs/benchmarks.md, "Demo"). ``--quick`` runs a few updates and
+episodes only (for tests).
 """
 
 from __future__ import annotations
@@ -21,9 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import EnvArgs
 from circumspect_train.evaluate import POLICIES, EvalArgs, evaluate, format_table
-from circumspect_train.jobs import run_jobs
+from circumspect_train.jobs import JobArgs, run_jobs
 from circumspect_train.train import Args, run_name, train_or_continue, training_line
 
 DEMO_UPDATES = 400
@@ -31,7 +32,7 @@ DEMO_UPDATES = 400
 
 
 @dataclass
-class DemoArgs(EnvArgs):
+class DemoArgs(JobArgs):
     """Arguments of the demo experiment."""
 
     out: str = "results"
@@ -58,11 +59,6 @@ class DemoArgs(EnvArgs):
     """Seeds of the random policy (its results are their mean)."""
     quick: bool = False
     """Tiny run (a few updates, short episodes) to check the pipeline."""
-    threads: int = 1
-    """Torch intra-op CPU threads of each setup's process (the numbers depend on it)."""
-    jobs: int = 2
-    """Setups trained and evaluated at once, each in a process of its own (the numbers do
-    not depend on it; ``--jobs 1`` runs them one after the other)."""
     progress: bool = True
     """Show progress bars."""
     resume: bool = True

@@ -49,7 +49,8 @@ class BatchArgs:
     """Episodes per batch (per rank when training). At least 2: batchnorm normalises over the
     batch, and evaluation's bootstrap resamples whole batches."""
     threads: int = 2
-    """Torch intra-op CPU threads (per rank)."""
+    """Torch intra-op CPU threads per process: per rank when training, per job in the demo
+    and the experiment (which default to 1). The numbers depend on it."""
 
 
 @dataclass

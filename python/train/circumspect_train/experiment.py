@@ -17,9 +17,10 @@ finished seeds' runs and evaluations are kept, and a killed run continues from i
 checkpoint (``--no-resume`` starts over). A run left by other settings or other code is
 trained again, and an evaluation of another checkpoint or of other arguments runs again.
 
-71 to 91 minutes on a 2-core VM with the defaults (docs/benchmarks.md, "Experiment"). It
-does not tune anything: settings come from the validation split, and this reports on the
-test split.
+Two seeds run at a time, each in a process of its own with one torch thread (``--jobs``,
+``--threads``; ``--jobs`` does not change the numbers): 62 minutes on the 2-core VM with the
+defaults (docs/benchmarks.md, "Experiment"). It does not tune anything: settings come from
+the validation split, and this reports on the test split.
 """
 
 from __future__ import annotations
@@ -35,7 +36,6 @@ import numpy as np
 
 from circumspect_train import stats
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import EnvArgs
 from circumspect_train.evaluate import (
     BASELINES,
     POLICIES,
@@ -45,13 +45,13 @@ from circumspect_train.evaluate import (
     evaluate,
     read_episodes,
 )
-from circumspect_train.jobs import run_jobs
+from circumspect_train.jobs import JobArgs, run_jobs
 from circumspect_train.plots import plot_delta, plot_success
 from circumspect_train.train import Args, train_or_continue, training_line
 
 
 @dataclass
-class ExperimentArgs(EnvArgs):
+class ExperimentArgs(JobArgs):
     """Arguments of the longer experiment."""
 
     out: str = "results/experiment"
@@ -72,11 +72,6 @@ class ExperimentArgs(EnvArgs):
     """Test episodes per policy and setup, split evenly over the seeds (whole batches)."""
     replicates: int = 2000
     """Bootstrap replicates."""
-    threads: int = 1
-    """Torch intra-op CPU threads of each seed's process (the numbers depend on it)."""
-    jobs: int = 2
-    """Seeds trained and evaluated at once, each in a process of its own (the numbers do not
-    depend on it; ``--jobs 1`` runs them one after the other)."""
     progress: bool = True
     """Show progress bars."""
     resume: bool = True

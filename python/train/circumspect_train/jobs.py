@@ -3,7 +3,7 @@ and evaluated in a process of its own.
 
 A small model on a few CPU cores does not keep them busy: on the 2-core VM two training
 processes of one torch thread each run about 1.5× as many episodes per second together as
-one process of two threads (docs/benchmarks.md, "Demo"). Each job's numbers depend on its
+one process of two threads (docs/benchmarks.md, "Training"). Each job's numbers depend on its
 own arguments only (``threads`` among them), not on how many jobs run at once or in which
 order, so ``--jobs 1`` gives the same results, one job after the other. Jobs share nothing
 while they run (each builds its own envs and model, and writes its own run and output
@@ -16,12 +16,28 @@ from __future__ import annotations
 import multiprocessing
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from tqdm import tqdm
 
+from circumspect_train.envs import EnvArgs
+
 T = TypeVar("T")
 R = TypeVar("R")
+
+
+@dataclass
+class JobArgs(EnvArgs):
+    """:class:`EnvArgs` of the commands whose jobs run side by side (the demo's setups, the
+    experiment's seeds)."""
+
+    threads: int = 1  # one per job (the help text is EnvArgs' own)
+    jobs: int = 2
+    """Jobs trained and evaluated at once (the demo's setups, the experiment's seeds), each in
+    a process of its own. The numbers do not depend on it; ``--jobs 1`` runs them one after
+    the other in this process."""
+
 
 _slot: int | None = None
 """This worker's line for its progress bars (None outside a worker of :func:`run_jobs`)."""
@@ -37,7 +53,9 @@ def run_jobs(job: Callable[[T], R], items: Sequence[T], jobs: int) -> list[R]:
     """``[job(item) for item in items]``, with up to ``jobs`` of them at once in worker
     processes (started fresh, not forked: the env's renderer and torch's thread pools do not
     survive a fork). ``jobs`` ≤ 1, or a single item, runs them here one after the other.
-    ``job`` must be a module-level function and its items and results picklable."""
+    ``job`` must be a module-level function and its items and results picklable; a script
+    that calls this at its top level needs the ``if __name__ == "__main__":`` guard, since
+    each worker imports the script's module again."""
     if jobs <= 1 or len(items) <= 1:
         return [job(item) for item in items]
     workers = min(jobs, len(items))
