@@ -830,6 +830,31 @@ def test_demo_quick(tmp_path: Path) -> None:
     assert read_success_csv(out / "summary.csv") == summary
 
 
+def test_experiment_runs_its_seeds_side_by_side_to_the_numbers_of_one_after_the_other(tmp_path: Path) -> None:
+    out = tmp_path / "experiment"
+    argv = ["-m", "circumspect_train.experiment", "--setups", "plain", "--seeds", "1", "2", "--updates", "2",
+            "--episodes", "8", "--num-envs", "2", "--steps", "3", "--resolution", "32", "--replicates", "50",
+            "--out", str(out), "--runs-dir", str(tmp_path / "runs"), "--no-progress"]  # fmt: skip
+    run_module(argv)  # --jobs 2, the default: both seeds at once
+    result = json.loads((out / "experiment.json").read_text())
+    assert result["episodes_per_seed"] == 4
+    plain = result["setups"]["plain"]
+    assert plain["seeds"] == 2 and len(plain["train_episodes_per_s"]) == 2
+    assert set(plain["policies"]) == {"random", "static+1", "static+2", "static+5", "greedy", "oracle"}
+    first = {k: (out / "plain" / f"seed{k}" / "episodes.csv").read_bytes() for k in (1, 2)}
+    assert first[1] != first[2]  # each seed its own model and test episodes
+    # The same seeds one after the other in this process, from scratch: the same numbers.
+    again = tmp_path / "again"
+    argv_again = [*argv, "--jobs", "1", "--out", str(again), "--runs-dir", str(tmp_path / "runs-again")]
+    run_module(argv_again)
+    for k in (1, 2):
+        assert (again / "plain" / f"seed{k}" / "episodes.csv").read_bytes() == first[k]
+    redone = json.loads((again / "experiment.json").read_text())["setups"]["plain"]
+    assert {k: v for k, v in redone.items() if k != "train_episodes_per_s"} == {
+        k: v for k, v in plain.items() if k != "train_episodes_per_s"
+    }
+
+
 def test_envs_render_in_the_submitting_thread_unless_the_user_says_otherwise() -> None:
     code = "import os, circumspect_train.envs; print(os.environ['LP_NUM_THREADS'])"
     env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}

@@ -171,13 +171,12 @@ def run_experiment(args: ExperimentArgs) -> dict[str, Any]:
     out = Path(args.out)
     started = time.perf_counter()
     result: dict[str, Any] = {"args": asdict(args), "episodes_per_seed": per_seed_episodes(args), "setups": {}}
-    runs = [(setup, k) for setup in args.setups for k in range(len(args.seeds))]
-    rates = run_jobs(_train_and_evaluate, [(args, setup, k) for setup, k in runs], args.jobs)
-    train_rates = dict(zip(runs, rates, strict=True))
+    runs = [(args, setup, k) for setup in args.setups for k in range(len(args.seeds))]
+    rates = iter(run_jobs(_train_and_evaluate, runs, args.jobs))  # setup by setup, seed by seed
     for setup in args.setups:
         per_seed = [read_episodes(out / setup / f"seed{seed}" / "episodes.csv") for seed in args.seeds]
         summary = combine(per_seed, args.num_envs, args.replicates)
-        summary["train_episodes_per_s"] = [train_rates[setup, k] for k in range(len(args.seeds))]
+        summary["train_episodes_per_s"] = [next(rates) for _ in args.seeds]
         result["setups"][setup] = summary
         title = f"{setup} setup, {len(args.seeds)} seeds × {result['episodes_per_seed']} test episodes"
         policies = summary["policies"]
