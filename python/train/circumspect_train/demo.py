@@ -25,7 +25,7 @@ from typing import Any
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.evaluate import POLICIES, EvalArgs, evaluate, format_table
 from circumspect_train.jobs import JobArgs, run_jobs
-from circumspect_train.train import Args, run_name, train_or_continue, training_line
+from circumspect_train.train import Args, train_or_continue, training_line
 
 DEMO_UPDATES = 400
 """Training updates per setup in the demo (16 episodes of 14 frames each)."""
@@ -120,7 +120,7 @@ def _train_and_evaluate(job: tuple[DemoArgs, str]) -> dict[str, Any]:
     t_train = time.perf_counter() - t0
     results = evaluate(
         EvalArgs(
-            checkpoint=str(Path(args.runs_dir) / run_name(train_args) / "checkpoint.pt"),
+            checkpoint=str(run_dir / "checkpoint.pt"),
             out=str(Path(args.out) / setup),
             policies=POLICIES,
             episodes=args.eval_episodes,
