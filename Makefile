@@ -12,7 +12,9 @@ VENV    ?= .venv
 PY      := $(VENV)/bin/python
 PIP     := $(VENV)/bin/pip
 SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-SYSPKGS := mesa-vulkan-drivers libvulkan1 libegl1 libgl1-mesa-dri libegl-mesa0
+# qemu-user: the tests train on an emulated Intel CPU too, to check that a seed gives the same
+# numbers on another CPU.
+SYSPKGS := mesa-vulkan-drivers libvulkan1 libegl1 libgl1-mesa-dri libegl-mesa0 qemu-user
 CARGO   ?= cargo
 RESULTS ?= results
 # .venv is 6 GiB once torch is in; pip needs a little more while it installs.
@@ -37,7 +39,7 @@ help:
 
 # --- system packages --------------------------------------------------------------------
 sysdeps: .stamps/sysdeps
-.stamps/sysdeps:
+.stamps/sysdeps: Makefile
 	@mkdir -p .stamps
 	@missing=$$(for p in $(SYSPKGS); do dpkg-query -W -f='$${Status}\n' $$p 2>/dev/null | grep -q 'install ok installed' || echo $$p; done); \
 	if [ -n "$$missing" ]; then \

@@ -436,7 +436,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     model = SceneModel(_model_config(args, envs[0])).to(device)
     rig = rig_for(model.config, envs[0], device)
     w_exists = exists_weight(args, model.config)
-    optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr)
+    optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr, fused=True)
     replay = _q_replay(args, model)
     average = WeightAverage(model, args.ema_decay) if args.ema_decay else None
     start_update = (
