@@ -48,7 +48,7 @@ from circumspect_train.model import (  # noqa: E402
 )
 from circumspect_train.perception import FramePairs, PairMemory, PairState  # noqa: E402
 from circumspect_train.rollout import peek_advantages, run_episode  # noqa: E402
-from circumspect_train.train import Args, _check_args, _losses, exists_weight, parameter_groups  # noqa: E402
+from circumspect_train.train import Args, _check_args, _losses, exists_weight, make_optimizer  # noqa: E402
 
 CPU = torch.device("cpu")
 
@@ -573,7 +573,7 @@ def fixed_batch_losses() -> dict[str, list[float]]:
         frame = frame_input(obs, labels, None, rig, config.depth_scale_m, CPU, visit(None, labels, rig))
         lab = streams.frame_labels(labels, config.resolution, CPU, obs["mask"])
         args = Args()
-        optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr)
+        optimizer = make_optimizer(model, args)
         w_exists = exists_weight(args, config)
         history: dict[str, list[float]] = {}
         for step in range(FIXED_BATCH_STEPS + 1):

@@ -30,9 +30,8 @@ PROBE = (
 
 def _probe(**env: str) -> str:
     base = {k: v for k, v in os.environ.items() if k not in numerics.PINS and k != numerics.OPT_OUT}
-    done = subprocess.run(
-        [sys.executable, "-c", PROBE], env=base | {"MKL_VERBOSE": "1"} | env, capture_output=True, text=True, timeout=120
-    )
+    env = base | {"MKL_VERBOSE": "1"} | env
+    done = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     return done.stdout
 

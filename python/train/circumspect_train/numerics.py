@@ -9,7 +9,7 @@ libraries' documented switches: ``MKL_CBWR=COMPATIBLE`` (MKL's conditional numer
 reproducibility), ``ATEN_CPU_CAPABILITY=avx2`` and ``ONEDNN_MAX_CPU_ISA=AVX2``. MKL's
 ``sqrt`` stays CPU-dependent even then (it refines an approximate reciprocal square root,
 whose bits differ between CPUs), so training uses Adam's fused kernel, which takes the exact
-square root (``train.optimizer``). The package applies :func:`pin` when it is imported; a
+square root (``train.make_optimizer``). The package applies :func:`pin` when it is imported; a
 variable the user has set stays as it is, and ``CIRCUMSPECT_NATIVE_KERNELS=1`` skips the
 pins (faster matrix products, numbers that depend on the CPU). It does nothing once torch
 is loaded (the libraries read the variables when they start: :func:`pinned` tells), and it

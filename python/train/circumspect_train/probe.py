@@ -164,7 +164,7 @@ def fit_head(head: QHead, states: ProbeStates, target: str, steps: int, batch: i
     y = states.targets[target]
     y = y / y.std().clamp_min(1e-12)
     generator = torch.Generator().manual_seed(seed)
-    optimiser = torch.optim.Adam(head.parameters(), lr=lr)
+    optimiser = torch.optim.Adam(head.parameters(), lr=lr, fused=True)  # exact sqrt: numerics
     head.train()
     for _ in range(steps):
         rows = torch.randint(0, len(y), (min(batch, len(y)),), generator=generator)

@@ -281,6 +281,13 @@ def parameter_groups(model: SceneModel, args: Args) -> list[dict[str, Any]]:
     return groups
 
 
+def make_optimizer(model: SceneModel, args: Args) -> torch.optim.Adam:
+    """Adam over :func:`parameter_groups`, with its fused kernel: that one takes the exact square
+    root, where the default kernel calls MKL's ``sqrt``, whose last bits depend on the CPU
+    (``numerics``)."""
+    return torch.optim.Adam(parameter_groups(model, args), lr=args.lr, fused=True)
+
+
 def exists_weight(args: Args, config: ModelConfig) -> float:
     """The exists stream's weight in the supervised loss (``Args.exists_weight``)."""
     if args.exists_weight is not None:
@@ -436,7 +443,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     model = SceneModel(_model_config(args, envs[0])).to(device)
     rig = rig_for(model.config, envs[0], device)
     w_exists = exists_weight(args, model.config)
-    optimizer = torch.optim.Adam(parameter_groups(model, args), lr=args.lr, fused=True)
+    optimizer = make_optimizer(model, args)
     replay = _q_replay(args, model)
     average = WeightAverage(model, args.ema_decay) if args.ema_decay else None
     start_update = (
