@@ -674,6 +674,15 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return runs
 
 
+def test_a_stream_metric_that_no_episode_defines_at_a_frame_is_nan_there_without_a_warning() -> None:
+    """A model that enumerates nothing at some frame leaves the matched metrics undefined
+    there for every episode: that frame's mean is NaN, the others the mean of the defined."""
+    values = np.array([[0.2, np.nan, np.nan], [0.4, np.nan, 1.0], [np.nan, np.nan, 3.0]])
+    means = evaluate._nanmean(values)  # pyproject turns warnings into errors
+    assert means[0] == pytest.approx(0.3) and np.isnan(means[1]) and means[2] == pytest.approx(2.0)
+    assert all(np.isnan(evaluate._nanmean(np.full((2, 3), np.nan))))
+
+
 def test_evaluation_writes_paired_raw_results(tmp_path: Path, tiny_run: Path) -> None:
     """episodes.csv holds T rows per policy and episode, each policy's S and δ of its own run on
     the same episodes (the random policy's: the mean of its seeds' runs), which eval.json sums up."""

@@ -57,6 +57,21 @@ def test_pin_leaves_set_variables_and_does_nothing_once_torch_is_loaded(monkeypa
     assert numerics.pin({}) == {}
 
 
+def test_a_run_with_other_kernel_switches_has_another_code_fingerprint(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A run trained with torch's own kernels is not continued or kept as the pinned code's."""
+    from circumspect_train import checkpoint
+
+    fingerprint = checkpoint.code_fingerprint.__wrapped__  # the process's value is cached
+    for key, value in numerics.PINS.items():
+        monkeypatch.setenv(key, value)
+    pinned = fingerprint()
+    assert fingerprint() == pinned
+    monkeypatch.delenv("MKL_CBWR")
+    assert fingerprint() != pinned
+    monkeypatch.setenv("MKL_CBWR", numerics.PINS["MKL_CBWR"])
+    assert fingerprint() == pinned
+
+
 def _train(run: str, runs: Path, emulate: str | None) -> dict[str, torch.Tensor]:
     cmd = [sys.executable, "-m", "circumspect_train.train", "--setup", "occluder", "--seed", "5", "--updates", "2"]
     cmd += ["--num-envs", "4", "--steps", "5", "--resolution", "32", "--threads", "1", "--no-progress"]

@@ -18,6 +18,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from circumspect_train import numerics
 from circumspect_train.model import ModelConfig, config_from_dict, config_to_dict
 
 FORMAT_VERSION = 1
@@ -64,9 +65,11 @@ def save(
 def code_fingerprint() -> str:
     """What identifies the code that trains and renders, stored in every checkpoint's state
     (``"code"``): a sha256 over the sources of ``circumspect_train`` and of ``circumspect``'s
-    Python package, and the size and modification time of its compiled extension (hashing that
-    one, 80 MB, would cost every training process a third of a second). A rebuilt or
-    reinstalled wheel, or an edited source file, gives another fingerprint."""
+    Python package, the size and modification time of its compiled extension (hashing that
+    one, 80 MB, would cost every training process a third of a second), and this process's
+    values of the kernel switches of ``numerics.PINS`` (torch's own kernels compute other
+    numbers). A rebuilt or reinstalled wheel, an edited source file, or a run with
+    ``CIRCUMSPECT_NATIVE_KERNELS=1`` gives another fingerprint."""
     import circumspect
     import circumspect._core
 
@@ -77,6 +80,8 @@ def code_fingerprint() -> str:
             digest.update(source.read_bytes())
     core = os.stat(circumspect._core.__file__)
     digest.update(f"_core\0{core.st_size}\0{core.st_mtime_ns}".encode())
+    for key in sorted(numerics.PINS):
+        digest.update(f"{key}\0{os.environ.get(key, '')}\0".encode())
     return digest.hexdigest()
 
 

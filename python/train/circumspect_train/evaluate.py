@@ -386,8 +386,13 @@ def read_episodes(path: Path) -> dict[str, dict[str, np.ndarray]]:
 
 
 def _nanmean(values: np.ndarray) -> list[float]:
-    with np.errstate(all="ignore"):
-        means = np.nanmean(values, axis=0) if np.isfinite(values).any() else values[0] * np.nan
+    """Per-frame means over the episodes (rows) of a metric that is NaN where an episode leaves
+    it undefined (no matched object, say), and NaN for a frame where no episode defines it,
+    without the warning ``np.nanmean`` gives there."""
+    defined = ~np.isnan(values)
+    counts = defined.sum(axis=0)
+    sums = np.where(defined, values, 0.0).sum(axis=0)
+    means = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
     return [float(v) for v in means]
 
 
