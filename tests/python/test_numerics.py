@@ -28,9 +28,13 @@ PROBE = (
 )
 
 
+def _unpinned_environ() -> dict[str, str]:
+    """This process's environment without the pins and the opt-out, as a fresh shell has it."""
+    return {k: v for k, v in os.environ.items() if k not in numerics.PINS and k != numerics.OPT_OUT}
+
+
 def _probe(**env: str) -> str:
-    base = {k: v for k, v in os.environ.items() if k not in numerics.PINS and k != numerics.OPT_OUT}
-    env = base | {"MKL_VERBOSE": "1"} | env
+    env = _unpinned_environ() | {"MKL_VERBOSE": "1"} | env
     done = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     return done.stdout
@@ -78,8 +82,7 @@ def _train(run: str, runs: Path, emulate: str | None) -> dict[str, torch.Tensor]
     cmd += ["--runs-dir", str(runs), "--run-name", run]
     if emulate:
         cmd = ["qemu-x86_64", "-cpu", emulate, *cmd]
-    env = {k: v for k, v in os.environ.items() if k not in numerics.PINS and k != numerics.OPT_OUT}
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=1200)
+    done = subprocess.run(cmd, env=_unpinned_environ(), capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stderr[-3000:]
     return torch.load(runs / run / "checkpoint.pt", map_location="cpu", weights_only=False)["model"]
 

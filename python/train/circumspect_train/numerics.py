@@ -12,8 +12,8 @@ whose bits differ between CPUs), so training uses Adam's fused kernel, which tak
 square root (``train.make_optimizer``). The package applies :func:`pin` when it is imported; a
 variable the user has set stays as it is, and ``CIRCUMSPECT_NATIVE_KERNELS=1`` skips the
 pins (faster matrix products, numbers that depend on the CPU). It does nothing once torch
-is loaded (the libraries read the variables when they start: :func:`pinned` tells), and it
-does not make a CPU's numbers equal a GPU's, or one torch release's another's.
+is loaded (the libraries read the variables when they start), and it does not make a CPU's
+numbers equal a GPU's, or one torch release's another's.
 """
 
 from __future__ import annotations
@@ -36,9 +36,3 @@ def pin(environ: os._Environ[str] | dict[str, str] = os.environ) -> dict[str, st
     added = {key: value for key, value in PINS.items() if key not in environ}
     environ.update(added)
     return added
-
-
-def pinned() -> bool:
-    """Whether this process's torch runs with every pin of :data:`PINS` (their values as the
-    libraries read them when torch loaded)."""
-    return all(os.environ.get(key, "").lower() == value.lower() for key, value in PINS.items())
