@@ -4,6 +4,7 @@ the process that holds it; the first is unharmed; a SIGKILLed writer leaves no s
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -192,3 +193,61 @@ def test_run_jobs_runs_jobs_in_their_own_processes_in_order_and_raises_once_all_
     with pytest.raises(ValueError, match="this job failed"):
         run_jobs(_job_failing, ["fail", str(other)], jobs=2)
     assert other.read_text() == "done"  # the other job was not cut short
+
+
+PARENT_OF_A_LOCKING_JOB = """
+import sys, time
+from pathlib import Path
+sys.path.insert(0, {src!r})
+from circumspect_train import output_lock
+from circumspect_train.jobs import run_jobs
+
+
+def hold(directory: str) -> None:
+    with output_lock.exclusive(Path(directory), "training run"):
+        time.sleep(600)
+
+
+if __name__ == "__main__":
+    run_jobs(hold, [{a!r}, {b!r}], jobs=2)
+"""
+
+
+def test_a_worker_whose_parent_was_killed_ends_and_frees_its_run_directory(tmp_path: Path) -> None:
+    """``kill -9`` of the demo's or the experiment's process alone (not its process group)
+    must not leave its workers training on and holding their run directories' locks, which
+    would refuse the ``--resume`` that follows."""
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT_OF_A_LOCKING_JOB.format(src=str(TRAIN_SRC), a=str(dirs[0]), b=str(dirs[1])))
+    parent = subprocess.Popen([sys.executable, str(script)])
+    workers: list[int | None] = []
+    try:
+        deadline = time.monotonic() + 120
+        while not all(holder(d) for d in dirs):  # both workers hold their locks
+            assert parent.poll() is None and time.monotonic() < deadline, "the workers never took their locks"
+            time.sleep(0.1)
+        workers = [holder(d) for d in dirs]
+        assert parent.pid not in workers
+        parent.send_signal(signal.SIGKILL)
+        assert parent.wait() == -signal.SIGKILL
+        deadline = time.monotonic() + 60
+        while any(holder(d) for d in dirs):
+            assert time.monotonic() < deadline, f"workers {workers} still hold their locks after their parent died"
+            time.sleep(0.1)
+        for d in dirs:  # the directories are free for the next run at once
+            with output_lock.exclusive(d, "training run"):
+                pass
+    finally:
+        parent.kill()
+        parent.wait()
+        for pid in workers:  # left behind only if the test failed
+            if pid is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+
+
+def holder(directory: Path) -> int | None:
+    """The process holding ``directory``'s output lock, if any."""
+    path = directory / output_lock.LOCK_FILE
+    return output_lock._holder(path.stat().st_ino) if path.exists() else None

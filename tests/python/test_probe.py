@@ -19,7 +19,7 @@ if str(TRAIN_SRC) not in sys.path:
 torch = pytest.importorskip("torch")
 
 from circumspect_train import probe  # noqa: E402
-from circumspect_train.model import MEMORY_FEATURES, NUM_PAIRS, QHead, QInputs, model_config  # noqa: E402
+from circumspect_train.model import MEMORY_FEATURES, NUM_PAIRS, QHead, QInputs, _axis_distance, model_config  # noqa: E402
 
 ACTIONS, VIEWS = 7, 36
 
@@ -66,11 +66,14 @@ def mirror_image(x: QInputs) -> QInputs:
     )
 
 
-def test_the_mirror_symmetric_q_head_ranks_a_move_as_the_opposite_move_in_the_mirror_image() -> None:
-    """With ``q_mirror`` the head's preferences (Q less its mean over actions) for a state are
-    those for its mirror image with every move reversed, whatever the weights; without it they
-    are not, so it can learn to prefer one direction for itself."""
+@pytest.mark.parametrize("signed", [False, True])
+def test_the_mirror_symmetric_q_head_ranks_a_move_as_the_opposite_move_in_the_mirror_image(signed: bool) -> None:
+    """With ``q_mirror`` (either form) the head's preferences (Q less its mean over actions)
+    for a state are those for its mirror image with every move reversed, whatever the weights;
+    without it they are not, so it can learn to prefer one direction for itself."""
     x = synthetic_inputs(64, 3)
+    lateral = torch.linspace(-1.0, 1.0, ACTIONS)  # move k shifts the camera base sideways by lateral[k]: stay by 0
+    x = x._replace(translation=torch.cat([lateral.expand(64, -1)[..., None], x.translation[..., 1:]], dim=2))
     angle = torch.linspace(-1.0, 1.0, ACTIONS)  # move k turns the camera base by angle[k], −k by −angle[k]
     c, s = torch.cos(angle), torch.sin(angle)
     z, one = torch.zeros_like(angle), torch.ones_like(angle)
@@ -83,10 +86,29 @@ def test_the_mirror_symmetric_q_head_ranks_a_move_as_the_opposite_move_in_the_mi
             q = head.score(inputs)
         return q - q.mean(dim=1, keepdim=True)
 
-    symmetric = tiny_head(q_mirror=True)
+    symmetric = tiny_head(q_mirror=True, q_mirror_signed=signed)
     torch.testing.assert_close(preference(symmetric, mirrored), preference(symmetric, x).flip(1), atol=1e-5, rtol=0)
-    plain = tiny_head(q_mirror=False)
+    plain = tiny_head(q_mirror=False, q_mirror_signed=signed)
     assert (preference(plain, mirrored) - preference(plain, x).flip(1)).abs().max() > 1e-3
+
+
+def test_the_signed_mirror_head_reads_each_move_along_its_direction() -> None:
+    """``q_mirror_signed``: after a move to one side (positive lateral translation) the pairs'
+    lateral positions and the visit counts enter as they are, after a move to the other side
+    mirrored, and after a stay as |x| and the mean of both sides; the |x| form
+    (``q_mirror`` alone) cannot tell a pair left of the view after a move from one right of it."""
+    head = tiny_head(q_mirror=True, q_mirror_signed=True)
+    moved = torch.tensor([[[[0.3, 1.0, 0.1]], [[0.3, 1.0, 0.1]], [[-0.3, 1.0, 0.1]]]])  # [B=1, A=3, P=1, 3]
+    visits = torch.zeros(1, 3, VIEWS)
+    visits[:, :, 1] = 2.0  # the view one step along the ring from each move's view was seen twice
+    translation = torch.tensor([[[0.5, 0.1, 0.0], [-0.5, 0.1, 0.0], [0.0, 0.0, 0.0]]])
+    along, counts = head._along_move(moved, visits, translation)
+    assert along[0, :, 0, 0].tolist() == pytest.approx([0.3, -0.3, 0.3])
+    assert torch.equal(along[..., 1:], moved[..., 1:])
+    assert counts[0, 0, 1] == 2.0 and counts[0, 0, VIEWS - 1] == 0.0  # ahead, as it is
+    assert counts[0, 1, 1] == 0.0 and counts[0, 1, VIEWS - 1] == 2.0  # the other way: mirrored
+    assert counts[0, 2, 1] == 1.0 and counts[0, 2, VIEWS - 1] == 1.0  # a stay: both sides' mean
+    assert torch.equal(_axis_distance(moved[:, 0]), _axis_distance(moved[:, 2]))  # |x| forgets the side
 
 
 def states_with(inputs: QInputs, target: torch.Tensor) -> probe.ProbeStates:

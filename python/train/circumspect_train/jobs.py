@@ -7,13 +7,17 @@ one process of two threads (docs/benchmarks.md, "Training"). Each job's numbers 
 own arguments only (``threads`` among them), not on how many jobs run at once or in which
 order, so ``--jobs 1`` gives the same results, one job after the other. Jobs share nothing
 while they run (each builds its own envs and model, and writes its own run and output
-directories); a job's exception is raised in the caller once every job has ended. This does
+directories); a job's exception is raised in the caller once every job has ended, and a
+worker whose parent was killed ends too (it would hold its run's lock). This does
 not split one training run over processes: that is ``torch.distributed`` (``train.py``).
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
+import threading
+import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -43,10 +47,25 @@ _slot: int | None = None
 """This worker's line for its progress bars (None outside a worker of :func:`run_jobs`)."""
 
 
+PARENT_POLL_S = 0.5
+"""How often a worker checks that the process that started it is still there."""
+
+
 def _start_worker(lock: Any, slots: Any) -> None:
     global _slot
     tqdm.set_lock(lock)
     _slot = slots.get()
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), name="parent-watch", daemon=True).start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker once its parent has gone (a ``kill -9`` or the OOM killer ends the
+    parent alone, and the pool's own shutdown never runs): else the worker would train on,
+    holding its run directory's lock, and a ``--resume`` would be refused until it ended. It
+    exits as a SIGKILL would end it, which every writer here survives (docs/reliability.md)."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)
 
 
 def run_jobs(job: Callable[[T], R], items: Sequence[T], jobs: int) -> list[R]:

@@ -115,6 +115,14 @@ class ModelConfig:
     after the move as its distance from the view axis, the visit counts of the views on either
     side of each action's view added together), so that it cannot learn to prefer a direction
     for itself. Off in a config that does not name it (checkpoints from before it existed)."""
+    q_mirror_signed: bool = False
+    """With ``q_mirror``: each pair's lateral position after a move enters multiplied by the
+    move's direction (the sign of its lateral translation) instead of as |x|, and the move's
+    view-visit counts oriented along it (the views ahead of its view and those behind)
+    instead of the two sides added; a move without lateral translation (stay) keeps |x| and
+    the mean of the two sides. The head still sees the same inputs for a move and for the
+    opposite move in the mirror image, but it can tell whether a move heads toward the
+    objects and toward views not yet seen. Off in a config that does not name it."""
 
 
 PAPER_DESIGN = {
@@ -460,7 +468,9 @@ class QHead(nn.Module):
     ``dueling``: Q = V + A − mean(A); else Q = V + A. ``q_mirror``: the pairs' lateral
     positions enter as |x| and each action's view-visit counts as the sum of the two sides, so
     the head sees the same inputs for a move in a scene and for the opposite move in its mirror
-    image, and can prefer a move only for what it would show.
+    image, and can prefer a move only for what it would show. ``q_mirror_signed``: the lateral
+    position and the visit counts enter oriented along each move instead (the same symmetry,
+    without losing which side of the move the pairs and the seen views lie on).
     """
 
     SET_WIDTH = 32
@@ -472,6 +482,7 @@ class QHead(nn.Module):
         self.dueling = config.dueling
         self.coverage = self.memory and config.q_coverage
         self.mirror = self.memory and config.q_mirror
+        self.signed = self.mirror and config.q_mirror_signed
         if self.mirror:
             # mirror_offset[j]: the relative view offset j mirrored (the azimuth offset negated, the ring kept)
             n, offset = config.n_views, torch.arange(total_views)
@@ -523,7 +534,9 @@ class QHead(nn.Module):
         value = self.value(torch.cat(value_in, dim=1))  # [B, 1]
         moved = torch.einsum("baij,bpj->bapi", x.rotation, x.position) + x.translation[:, :, None, :]  # [B, A, P, 3]
         next_visits = x.next_visits
-        if self.mirror:
+        if self.signed:
+            moved, next_visits = self._along_move(moved, next_visits, x.translation)
+        elif self.mirror:
             moved = _axis_distance(moved)
             next_visits = next_visits + next_visits[..., self.mirror_offset]
         n_actions = moved.shape[1]
@@ -537,6 +550,28 @@ class QHead(nn.Module):
         if self.dueling:
             advantage = advantage - advantage.mean(dim=1, keepdim=True)
         return value + advantage
+
+    def _along_move(
+        self, moved: torch.Tensor, next_visits: torch.Tensor, translation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q_mirror_signed``: the pairs' positions after each move [B, A, P, 3] with x times the
+        move's direction, and its visit counts [B, A, V] read along the move (mirrored for a
+        move to the other side); for a move with no lateral translation, |x| and the mean of
+        the counts and their mirror image."""
+        lateral = translation[..., 0]  # [B, A]
+        side = torch.sign(lateral) * (lateral.abs() > SIDEWAYS_M)
+        x = torch.where(side[..., None] == 0, moved[..., 0].abs(), side[..., None] * moved[..., 0])
+        moved = torch.cat([x[..., None], moved[..., 1:]], dim=-1)
+        mirrored = next_visits[..., self.mirror_offset]
+        turn = side[..., None]
+        next_visits = torch.where(
+            turn > 0, next_visits, torch.where(turn < 0, mirrored, 0.5 * (next_visits + mirrored))
+        )
+        return moved, next_visits
+
+
+SIDEWAYS_M = 1e-4
+"""A move whose lateral translation is smaller than this (metres) has no direction (stay)."""
 
 
 class SceneModel(nn.Module):

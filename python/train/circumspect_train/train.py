@@ -124,6 +124,11 @@ class Args(EnvArgs):
     """Override: the Q head tells the moves apart only by what they would lead to, in a form
     that a mirror image of the scene leaves as it is (|x| of each pair after the move, the
     visit counts of both sides added), so it cannot prefer a direction for itself."""
+    q_mirror_signed: bool | None = None
+    """Override: with ``q_mirror``, each pair's lateral position after a move and the move's
+    visit counts enter oriented along the move (x times its direction; the views ahead and
+    behind) instead of as |x| and the two sides added: the same symmetry, keeping which side
+    of the move the pairs and the seen views lie on."""
     lr: float = 2e-3
     """Adam learning rate (of everything but the readout's own layers and the Q head)."""
     readout_lr: float = 6e-3
@@ -247,6 +252,7 @@ def model_config_from_args(args: Args, n_actions: int, n_views: int = 36, n_ring
         dueling=args.dueling,
         q_coverage=args.q_coverage,
         q_mirror=args.q_mirror,
+        q_mirror_signed=args.q_mirror_signed,
     )
 
 
