@@ -456,6 +456,11 @@ def _axis_distance(position: torch.Tensor) -> torch.Tensor:
     return torch.cat([position[..., :1].abs(), position[..., 1:]], dim=-1)
 
 
+SIDEWAYS_M = 1e-4
+"""A move whose lateral translation is smaller than this (metres) has no direction (stay):
+``q_mirror_signed`` reads it as |x| and both sides' visit counts."""
+
+
 class QHead(nn.Module):
     """The Q values of the actions.
 
@@ -568,10 +573,6 @@ class QHead(nn.Module):
             turn > 0, next_visits, torch.where(turn < 0, mirrored, 0.5 * (next_visits + mirrored))
         )
         return moved, next_visits
-
-
-SIDEWAYS_M = 1e-4
-"""A move whose lateral translation is smaller than this (metres) has no direction (stay)."""
 
 
 class SceneModel(nn.Module):
