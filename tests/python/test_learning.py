@@ -9,6 +9,7 @@ import json
 import math
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -858,6 +859,56 @@ def test_sweep_oracle_keeps_the_first_move_that_the_peeked_delta_prefers_of_plus
     with pytest.raises(ValueError, match="lacks"):
         lopsided = cs.BatchEnv(2, config=env.config, steps=3, actions=(-5, -2, -1, 0, 1, 2, 3), seed=3)
         evaluate.evaluate_policy(model, lopsided, "sweep-oracle", 1, 0, 0.1, CPU, False)
+
+
+def test_greedy_unvisited_takes_the_best_q_among_the_moves_to_views_not_seen_yet() -> None:
+    """greedy-unvisited: argmax Q over the moves whose view the episode has not seen, and plain
+    argmax Q where every move leads to a seen view."""
+    env = small_env(num_envs=3)
+    table = env.view_table()
+    moves = env.actions  # (-5, -2, -1, 0, 1, 2, 5)
+    views = torch.tensor([0, 10, 20])
+    counts = torch.zeros(3, 36)
+    counts[0, 0] = 1  # env 0 has seen its own view only: staying is the one seen move
+    counts[1, [10, 15, 8]] = 1  # env 1 has seen its view, +5's and -2's
+    counts[2, table[20]] = 1  # env 2 has seen every view its moves lead to
+    visited = geometry.Visits(counts, torch.zeros(3, 1), torch.zeros(3, 1))
+    q = torch.zeros(3, len(moves))
+    q[0, moves.index(0)], q[0, moves.index(2)] = 3.0, 2.0
+    q[1, moves.index(5)], q[1, moves.index(-2)], q[1, moves.index(-5)] = 3.0, 2.5, 1.0
+    q[2, moves.index(0)] = 1.0
+    out = types.SimpleNamespace(q=q)
+
+    def pick(policy: str, seen: geometry.Visits | None) -> list[int]:
+        chosen = evaluate.choose_actions(policy, out, env, None, None, views, seen, None, None, CPU)  # type: ignore[arg-type]
+        return [int(moves[a]) for a in chosen]  # type: ignore[call-overload]
+
+    assert pick("greedy-unvisited", visited) == [2, -5, 0]
+    assert pick("greedy", visited) == [0, 5, 0]
+    with pytest.raises(ValueError, match="odometry"):
+        pick("greedy-unvisited", None)
+    # a whole episode: no view is seen twice while a move to an unseen one exists
+    torch.manual_seed(0)
+    model = SceneModel(tiny_small_config(env))
+    run = evaluate.evaluate_policy(model, env, "greedy-unvisited", 1, 7, 0.1, CPU, False, keep_trajectories=3)
+    for traj in run["trajectories"]:
+        seen = traj["views"][:1]
+        for view in traj["views"][1:]:
+            fresh = [int(table[seen[-1], a]) not in seen for a in range(len(moves))]
+            assert view not in seen or not any(fresh)
+            seen.append(view)
+
+
+def test_sweep_greedy_keeps_the_learned_first_move() -> None:
+    """sweep-greedy: the Q head's first move (greedy's), then that move on every frame."""
+    torch.manual_seed(0)
+    env = small_env(num_envs=4)
+    model = SceneModel(tiny_small_config(env))
+    swept = evaluate.evaluate_policy(model, env, "sweep-greedy", 1, 7, 0.1, CPU, False)["actions"]
+    greedy = evaluate.evaluate_policy(model, env, "greedy", 1, 7, 0.1, CPU, False)["actions"]
+    assert (swept == swept[:, :1]).all()
+    assert not (greedy == greedy[:, :1]).all()  # greedy itself would have changed its move
+    np.testing.assert_array_equal(swept[:, 0], greedy[:, 0])
 
 
 def test_sweep_toward_keeps_the_first_move_toward_the_side_of_the_objects_enumerated_after_frame_one() -> None:

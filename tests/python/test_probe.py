@@ -18,7 +18,7 @@ if str(TRAIN_SRC) not in sys.path:
 
 torch = pytest.importorskip("torch")
 
-from circumspect_train import probe  # noqa: E402
+from circumspect_train import directions, probe  # noqa: E402
 from circumspect_train.model import MEMORY_FEATURES, NUM_PAIRS, QHead, QInputs, _axis_distance, model_config  # noqa: E402
 
 ACTIONS, VIEWS = 7, 36
@@ -216,3 +216,90 @@ def test_collected_advantages_are_centred_and_s_is_a_success_rate_difference(tin
     assert float(s.max() - s.min()) <= 1.0  # S is a share in [0, 1]
     with pytest.raises(ValueError, match="frames"):
         probe.collect(model, env, rounds=1, frames=env.steps, explore=0.0, seed=0)
+
+
+# --- the direction probe (directions.py) ------------------------------------------------
+
+
+def synthetic_sweeps(n: int, seed: int) -> directions.Sweeps:
+    g = torch.Generator().manual_seed(seed)
+    pairs = torch.cat([torch.rand(n, NUM_PAIRS, 1, generator=g), torch.randn(n, NUM_PAIRS, 3, generator=g)], dim=2)
+    zeros = np.zeros((n, 2))
+    return directions.Sweeps(pairs, torch.randn(n, 2, generator=g), np.zeros(n), zeros, zeros, np.arange(n) // 4)
+
+
+def test_the_direction_fit_predicts_the_opposite_in_the_mirror_image() -> None:
+    torch.manual_seed(0)
+    net = directions.DirectionFit(hidden=8)
+    data = synthetic_sweeps(6, 1)
+    with torch.no_grad():
+        here = net(data.pairs, data.cues)
+        there = net(*directions.mirrored(data.pairs, data.cues))
+    torch.testing.assert_close(there, -here)
+    assert here.abs().min() > 0  # not antisymmetric by being zero
+    flipped, cues = directions.mirrored(data.pairs, data.cues)
+    torch.testing.assert_close(flipped[..., 1], -data.pairs[..., 1])
+    torch.testing.assert_close(flipped[..., [0, 2, 3]], data.pairs[..., [0, 2, 3]])
+    torch.testing.assert_close(cues, -data.cues)
+
+
+def test_the_direction_fit_learns_a_sweep_preference_that_its_inputs_determine() -> None:
+    """+m is better by the presence-weighted x of the pairs (a sweep-toward world): a fit on 512
+    episodes picks the better sweep of 256 others far more often than chance."""
+
+    def truth(d: directions.Sweeps) -> np.ndarray:
+        return (d.pairs[..., 0] * d.pairs[..., 1]).sum(dim=1).numpy()
+
+    train, val = synthetic_sweeps(512, 2), synthetic_sweeps(256, 3)
+    net = directions.fit(train, truth(train), steps=300, lr=3e-3, weight_decay=0.0, hidden=16, use_pairs=True, seed=0)
+    with torch.no_grad():
+        predicted = net(val.pairs, val.cues).numpy()
+    assert np.mean((predicted >= 0) == (truth(val) >= 0)) > 0.85
+    cues_only = directions.fit(train, truth(train), steps=300, lr=3e-3, weight_decay=0.0, hidden=16, use_pairs=False,
+                               seed=0)  # fmt: skip
+    with torch.no_grad():
+        blind = cues_only(val.pairs, val.cues).numpy()
+    assert np.mean((blind >= 0) == (truth(val) >= 0)) < 0.65  # the cues here say nothing about it
+
+
+def test_direction_scores_are_a_hand_computation() -> None:
+    success = np.array([[0.5, 0.4], [0.2, 0.3], [0.6, 0.6], [0.1, 0.4]])
+    delta = np.array([[1.0, 2.0], [3.0, 1.0], [1.0, 1.0], [2.0, 2.5]])
+    sweeps_ = directions.Sweeps(torch.zeros(4, NUM_PAIRS, 4), torch.zeros(4, 2), np.zeros(4), success, delta,
+                                np.array([0, 0, 1, 1]))  # fmt: skip
+    np.testing.assert_allclose(directions.better_plus(sweeps_, "success"), [0.1, -0.1, 0.0, -0.3])
+    np.testing.assert_allclose(directions.better_plus(sweeps_, "delta"), [1.0, -2.0, 0.0, 0.5])
+    s = directions.score(np.array([True, False, True, True]), sweeps_, replicates=200)
+    # chosen S [.5, .3, .6, .1] against static +m's [.5, .2, .6, .1]
+    assert s["gain"][0] == pytest.approx(0.025)
+    assert s["gain"][1] <= 0.025 <= s["gain"][2]
+    assert s["agrees"] == pytest.approx(2 / 3)  # episodes 0, 1 right, 3 wrong; 2 ties and does not count
+    assert s["plus_share"] == pytest.approx(0.75)
+
+
+def test_direction_probe_on_a_tiny_checkpoint(tiny_checkpoint: Path, tmp_path: Path) -> None:
+    """Both sweeps of every episode are static ±5's own evaluation, the state after frame 1 is
+    the one sweep-toward acts on, and hindsight on S is the best that any rule scores."""
+    from circumspect_train.evaluate import early_mean, evaluate_policy, load_trained, trained_env
+
+    model, payload = load_trained(tiny_checkpoint, torch.device("cpu"))
+    env = trained_env(model, payload, "plain", 2, 0, "val")
+    got = directions.collect(model, env, rounds=2, seed=0, progress=False)
+    assert got.pairs.shape == (4, NUM_PAIRS, 4) and got.cues.shape == (4, 2)
+    assert ((got.pairs[..., 0] >= 0) & (got.pairs[..., 0] <= 1)).all()
+    for k, policy in enumerate(("static+5", "static-5")):
+        run = evaluate_policy(model, env, policy, 2, 0, 0.1, torch.device("cpu"), False)
+        np.testing.assert_allclose(got.success[:, k], early_mean(run["success"]))
+        np.testing.assert_allclose(got.delta[:, k], early_mean(run["delta"]))
+    toward = evaluate_policy(model, env, "sweep-toward", 2, 0, 0.1, torch.device("cpu"), False)["actions"][:, 0]
+    np.testing.assert_array_equal(toward == env.actions.index(5), got.enumerated_x >= 0)
+    out = tmp_path / "directions"
+    result = directions.probe(
+        directions.DirectionArgs(checkpoint=str(tiny_checkpoint), out=str(out), num_envs=2, threads=1,
+                                 train_episodes=4, val_episodes=4, fit_steps=3, progress=False)
+    )  # fmt: skip
+    assert json.loads((out / "directions.json").read_text()) == result
+    assert result["episodes"] == {"train": 4, "val": 4}
+    best = result["rules"]["hindsight on S"]["gain"][0]
+    assert all(r["gain"][0] <= best + 1e-12 for r in result["rules"].values())
+    assert result["rules"]["always −m"]["plus_share"] == 0.0

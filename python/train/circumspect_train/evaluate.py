@@ -6,7 +6,9 @@ and on request ``static±K`` for any move K of the action set, ``sweep-oracle`` 
 what choosing a sweep's direction can buy: at the first move, the one of ±5 whose next frame
 gives the lower true δ, then that move on every frame) and ``sweep-toward`` (a fixed rule:
 at the first move, ±5 toward the side of the objects the model enumerates after frame 1, then
-that move on every frame) — every policy sees the same scenes,
+that move on every frame), and the learned policy's two parts apart: ``greedy-unvisited``
+(argmax Q over the moves to views the episode has not seen yet) and ``sweep-greedy`` (greedy's
+first move, then that move on every frame) — every policy sees the same scenes,
 from the same start views, with the same queries: episode ``e`` is the same for all of them.
 Scenes come from the ``test`` split (``val`` for choosing settings and checkpoints; neither is
 ever trained on). Batchnorm normalises with the statistics of the current frame's batch of
@@ -87,8 +89,10 @@ class EvalArgs(BatchArgs):
     """Output directory (episodes.csv, actions.csv, success.csv, streams.csv, eval.json and the plots)."""
     policies: tuple[str, ...] = POLICIES
     """Policies to evaluate (any of random, static+1, static+2, static+5, static±K, greedy, oracle,
-    sweep-oracle, the one-step oracle's choice between ±5 at the first move kept all episode, and
-    sweep-toward, ±5 toward the side of the objects enumerated after frame 1 kept all episode)."""
+    sweep-oracle, the one-step oracle's choice between ±5 at the first move kept all episode,
+    sweep-toward, ±5 toward the side of the objects enumerated after frame 1 kept all episode,
+    greedy-unvisited, argmax Q over the moves to views not seen yet, and sweep-greedy, greedy's
+    first move kept all episode)."""
     episodes: int = 512
     """Episodes per policy (rounded up to whole batches)."""
     split: str = "test"
@@ -154,8 +158,18 @@ def choose_actions(
         if move not in env.actions:
             raise ValueError(f"policy {policy}: move {move} is not in the action set {env.actions}")
         return np.full(batch, env.actions.index(move), dtype=np.int64)
-    if policy == "greedy":
+    if policy in ("greedy", "sweep-greedy"):  # sweep-greedy: evaluate_policy keeps the first move
         return out.q.argmax(dim=1).cpu().numpy()
+    if policy == "greedy-unvisited":
+        # The learned Q head's best move among those to views not seen yet this episode (all
+        # moves where every one leads to a seen view).
+        if visited is None:
+            raise ValueError(f"policy {policy}: needs a model with a camera rig (odometry)")
+        table = torch.as_tensor(env.view_table(), device=visited.counts.device)[views.to(visited.counts.device)]
+        fresh = visited.counts.gather(1, table) == 0  # [B, A]
+        fresh |= ~fresh.any(dim=1, keepdim=True)
+        q = out.q.to(fresh.device).masked_fill(~fresh, float("-inf"))
+        return q.argmax(dim=1).cpu().numpy()
     if policy == "oracle":
         # The one-step oracle: per env, the action whose next view gives the lowest δ.
         return peek_next_delta(model, env, state, views, visited, rig, device).argmin(dim=0).cpu().numpy()
@@ -167,11 +181,13 @@ def choose_actions(
         right, left = largest_moves(env.actions, f"policy {policy}")
         next_delta = peek_next_delta(model, env, state, views, visited, rig, device)
         return np.where((next_delta[right] <= next_delta[left]).cpu().numpy(), right, left)
-    raise ValueError(f"unknown policy {policy!r}; choose from {POLICIES}, {', '.join(SWEEPS)} or static±K")
+    raise ValueError(
+        f"unknown policy {policy!r}; choose from {POLICIES}, greedy-unvisited, {', '.join(SWEEPS)} or static±K"
+    )
 
 
-SWEEPS = ("sweep-oracle", "sweep-toward")
-"""Policies that choose ±max at the first move and then make that move on every frame."""
+SWEEPS = ("sweep-oracle", "sweep-toward", "sweep-greedy")
+"""Policies that choose their first move (±max, or greedy's) and then make it on every frame."""
 
 
 def sweep_toward(preds: list[np.ndarray], right: int, left: int) -> np.ndarray:

@@ -44,7 +44,22 @@ PROBE_TAU = 0.1
 
 
 @dataclass
-class ProbeArgs(BatchArgs):
+class CheckpointProbeArgs(BatchArgs):
+    """What every probe of a trained checkpoint takes (the Q probe here, ``directions.py``)."""
+
+    seed: int = 0
+    """Seed of the scene sequences and the fitting."""
+    last_weights: bool = False
+    """Probe the last update's weights, not their running average (a checkpoint trained with
+    ``--ema-decay 0`` holds only those)."""
+    device: str = "auto"
+    """``auto`` (CUDA if available), ``cpu`` or ``cuda[:N]``."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+@dataclass
+class ProbeArgs(CheckpointProbeArgs):
     """Arguments of the Q probe."""
 
     checkpoint: str = "runs/demo__plain__s1/checkpoint.pt"
@@ -67,13 +82,6 @@ class ProbeArgs(BatchArgs):
     """Learning rate of the fitted heads."""
     seed: int = 0
     """Seed of the scene sequences, the behaviour and the fitting."""
-    last_weights: bool = False
-    """Probe the last update's weights, not their running average (a checkpoint trained with
-    ``--ema-decay 0`` holds only those)."""
-    device: str = "auto"
-    """``auto`` (CUDA if available), ``cpu`` or ``cuda[:N]``."""
-    progress: bool = True
-    """Show progress bars."""
 
 
 class ProbeStates(NamedTuple):
