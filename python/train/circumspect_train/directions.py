@@ -45,7 +45,7 @@ from circumspect_train.evaluate import (
     trained_env,
 )
 from circumspect_train.model import NUM_PAIRS, SceneModel
-from circumspect_train.probe import CheckpointProbeArgs
+from circumspect_train.probe import PROBE_TAU, CheckpointProbeArgs
 
 PAIR_FEATURES = 4
 """Per pair: presence probability and camera-base x, y, z."""
@@ -118,7 +118,9 @@ def collect(model: SceneModel, env: cs.BatchEnv, rounds: int, seed: int, progres
             coverage = frame.lookahead.next_unseen.float().cpu()
         cues.append(torch.stack([q[:, plus] - q[:, minus], coverage[:, plus] - coverage[:, minus]], dim=1))
         enumerated_x += [float(p[:, 2].sum()) for p in streams.enumerated_objects(heads)]
-    runs = [evaluate_policy(model, env, f"static{m:+d}", rounds, seed, 0.1, device, progress) for m in (move, -move)]
+    runs = [
+        evaluate_policy(model, env, f"static{m:+d}", rounds, seed, PROBE_TAU, device, progress) for m in (move, -move)
+    ]
     return Sweeps(
         torch.cat(pairs),
         torch.cat(cues),
