@@ -163,10 +163,9 @@ def choose_actions(
     if policy == "greedy-unvisited":
         # The learned Q head's best move among those to views not seen yet this episode (all
         # moves where every one leads to a seen view).
-        if visited is None:
+        if visited is None or rig is None or rig.view_table is None:
             raise ValueError(f"policy {policy}: needs a model with a camera rig (odometry)")
-        table = torch.as_tensor(env.view_table(), device=visited.counts.device)[views.to(visited.counts.device)]
-        fresh = visited.counts.gather(1, table) == 0  # [B, A]
+        fresh = visited.counts.gather(1, rig.view_table[views.to(rig.device)]) == 0  # [B, A]
         fresh |= ~fresh.any(dim=1, keepdim=True)
         q = out.q.to(fresh.device).masked_fill(~fresh, float("-inf"))
         return q.argmax(dim=1).cpu().numpy()
