@@ -10,6 +10,7 @@ import math
 import subprocess
 import sys
 import types
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -440,6 +441,102 @@ def test_sweep_targets_at_the_first_frame_enter_the_q_loss() -> None:
     ):
         with pytest.raises(ValueError, match=match):
             _check_args(Args(**bad))  # type: ignore[arg-type]
+
+
+def test_policy_q_sets_the_first_moves_plus_minus_difference_to_the_direction_heads_prediction() -> None:
+    env = small_env(num_envs=2)
+    right, left = env.actions.index(5), env.actions.index(-5)
+    model = SceneModel(replace(tiny_small_config(env), direction_head=True, direction_moves=(right, left)))
+    q = torch.arange(14, dtype=torch.float32).view(2, 7)  # row 0: Q(-5) = 0, Q(+5) = 6; row 1: 7 and 13
+    out = StepOutput(torch.zeros(2, 16), q, direction=torch.tensor([-10.0, 8.0]))
+    acted = model.policy_q(out)
+    # The ±5 pair keeps its mean (3 and 10) and takes the prediction as its difference.
+    assert acted[:, right].tolist() == [3.0 - 5.0, 10.0 + 4.0]
+    assert acted[:, left].tolist() == [3.0 + 5.0, 10.0 - 4.0]
+    others = [a for a in range(7) if a not in (right, left)]
+    assert torch.equal(acted[:, others], q[:, others])
+    assert acted.argmax(dim=1).tolist() == [left, right]  # the Q head alone: +5 and +2
+    # Without a prediction (any later frame, or no head) the policies act on the Q head's values.
+    assert torch.equal(model.policy_q(out._replace(direction=None)), q)
+    with pytest.raises(ValueError, match="direction_moves"):
+        SceneModel(replace(tiny_small_config(env), direction_head=True))
+
+
+def test_the_direction_heads_first_prediction_sets_the_first_direction_hold_decisions() -> None:
+    torch.manual_seed(0)
+    env = small_env(num_envs=2)
+    moves = (env.actions.index(5), env.actions.index(-5))
+    config = replace(tiny_small_config(env), direction_head=True, direction_moves=moves, direction_hold=3)
+    model = SceneModel(config).eval()
+    rig = rig_for(config, env, CPU)
+    obs, labels = env.reset(seed=5)
+    visited, previous, state, seen = visit(None, labels, rig, obs), None, None, []
+    with torch.no_grad():
+        for _ in range(5):
+            out, state = model.step(frame_input(obs, labels, previous, rig, config.depth_scale_m, CPU, visited), state)
+            seen.append(out.direction)
+            previous = torch.as_tensor(np.asarray(labels["view"]))
+            obs, labels = env.step(model.policy_q(out).argmax(dim=1).numpy())
+            visited = visit(visited, labels, rig, obs)
+    first = seen[0]
+    assert first is not None
+    assert all(d is not None and torch.equal(d, first) for d in seen[1:3])
+    assert seen[3] is None and seen[4] is None
+    # A state repeated for peeking carries the prediction with it, row for row.
+    held = ModelState(state.lstm, state.pairs, first, 1).repeat(3)
+    assert held.direction is not None and torch.equal(held.direction, first.repeat(3)) and held.held == 1
+
+
+def test_the_direction_head_acts_at_the_first_frame_and_learns_the_sweep_twins_difference() -> None:
+    """With the direction head and sweep twins, run_episode acts on policy_q (the head's ±5
+    difference at the first frame only), keeps the head's predictions with the −5 sweep's δ
+    minus the +5 sweep's as their targets, and the Q loss adds their squared error."""
+    torch.manual_seed(0)
+    env = small_env(num_envs=3)
+    right, left = env.actions.index(5), env.actions.index(-5)
+    model = SceneModel(replace(tiny_small_config(env), direction_head=True, direction_moves=(right, left))).train()
+    assert model.direction is not None
+    with torch.no_grad():  # a strong preference for whatever the pairs say, so that it decides the first move
+        model.direction.per_pair[4].weight.mul_(50.0)
+    outputs: list[StepOutput] = []
+
+    class Keep(torch.nn.Module):
+        def forward(self, frame: FrameInput, state: ModelState | None) -> tuple[StepOutput, ModelState]:
+            out, state = model(frame, state)
+            outputs.append(out)
+            return out, state
+
+    twin = cs.BatchEnv(3, config=env.config, steps=env.steps, actions=sweep_actions(5, 2), seed=3)
+    twin.reset(seed=8)
+    recorded = RecordingEnv(env)
+    timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0}
+    episode = run_episode(
+        Keep(), model, [recorded], [env.reset(seed=8)], 0.0, torch.Generator().manual_seed(4), CPU, timer,
+        rig=rig_for(model.config, env, CPU), twins=[twin],
+    )  # fmt: skip
+    first = outputs[0]
+    assert first.direction is not None and all(out.direction is None for out in outputs[1:])
+    # The first moves are greedy on the head's difference, later ones on the Q head's values.
+    assert recorded.taken[0].tolist() == model.policy_q(first).argmax(dim=1).tolist()
+    assert recorded.taken[1].tolist() == outputs[1].q.argmax(dim=1).tolist()
+    assert episode.direction is not None and episode.direction_targets is not None
+    assert episode.sweep_targets is not None and episode.direction_inputs is not None
+    assert torch.equal(episode.direction, first.direction)
+    torch.testing.assert_close(
+        episode.direction_targets, episode.sweep_targets[:, 0] - episode.sweep_targets[:, 1], atol=1e-5, rtol=0
+    )
+    assert (
+        episode.direction_inputs.pairs.shape == (3, NUM_PAIRS, 4) and not episode.direction_inputs.pairs.requires_grad
+    )
+    args = Args(sweep_frames=2, direction_head=True)
+    with_head = _losses(args, episode, 1.0, CPU).q
+    without = _losses(args, episode._replace(direction=None, direction_targets=None), 1.0, CPU).q
+    want = ((episode.direction - episode.direction_targets) ** 2).mean()
+    assert (with_head - without).item() == pytest.approx(want.item(), rel=1e-5)
+    # Its gradient reaches the direction head alone (its inputs are detached).
+    with_head.backward()
+    assert model.direction.per_pair[0].weight.grad is not None
+    assert model.readout.parameters().__next__().grad is None
 
 
 class RecordingNet(torch.nn.Module):

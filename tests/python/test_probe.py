@@ -18,8 +18,19 @@ if str(TRAIN_SRC) not in sys.path:
 
 torch = pytest.importorskip("torch")
 
-from circumspect_train import directions, probe  # noqa: E402
-from circumspect_train.model import MEMORY_FEATURES, NUM_PAIRS, QHead, QInputs, _axis_distance, model_config  # noqa: E402
+from circumspect_train import directions, probe, streams, turning  # noqa: E402
+from circumspect_train.model import (  # noqa: E402
+    MEMORY_FEATURES,
+    NUM_PAIRS,
+    DirectionHead,
+    DirectionInputs,
+    QHead,
+    QInputs,
+    StepOutput,
+    _axis_distance,
+    mirrored,
+    model_config,
+)
 
 ACTIONS, VIEWS = 7, 36
 
@@ -228,16 +239,17 @@ def synthetic_sweeps(n: int, seed: int) -> directions.Sweeps:
     return directions.Sweeps(pairs, torch.randn(n, 2, generator=g), np.zeros(n), zeros, zeros, np.arange(n) // 4)
 
 
-def test_the_direction_fit_predicts_the_opposite_in_the_mirror_image() -> None:
+def test_the_direction_head_predicts_the_opposite_in_the_mirror_image() -> None:
     torch.manual_seed(0)
-    net = directions.DirectionFit(hidden=8)
+    net = DirectionHead(hidden=8)
     data = synthetic_sweeps(6, 1)
+    inputs = DirectionInputs(data.pairs, data.cues)
     with torch.no_grad():
-        here = net(data.pairs, data.cues)
-        there = net(*directions.mirrored(data.pairs, data.cues))
+        here = net(inputs)
+        there = net(mirrored(inputs))
     torch.testing.assert_close(there, -here)
     assert here.abs().min() > 0  # not antisymmetric by being zero
-    flipped, cues = directions.mirrored(data.pairs, data.cues)
+    flipped, cues = mirrored(inputs)
     torch.testing.assert_close(flipped[..., 1], -data.pairs[..., 1])
     torch.testing.assert_close(flipped[..., [0, 2, 3]], data.pairs[..., [0, 2, 3]])
     torch.testing.assert_close(cues, -data.cues)
@@ -253,12 +265,12 @@ def test_the_direction_fit_learns_a_sweep_preference_that_its_inputs_determine()
     train, val = synthetic_sweeps(512, 2), synthetic_sweeps(256, 3)
     net = directions.fit(train, truth(train), steps=300, lr=3e-3, weight_decay=0.0, hidden=16, use_pairs=True, seed=0)
     with torch.no_grad():
-        predicted = net(val.pairs, val.cues).numpy()
+        predicted = net(DirectionInputs(val.pairs, val.cues)).numpy()
     assert np.mean((predicted >= 0) == (truth(val) >= 0)) > 0.85
     cues_only = directions.fit(train, truth(train), steps=300, lr=3e-3, weight_decay=0.0, hidden=16, use_pairs=False,
                                seed=0)  # fmt: skip
     with torch.no_grad():
-        blind = cues_only(val.pairs, val.cues).numpy()
+        blind = cues_only(DirectionInputs(val.pairs, val.cues)).numpy()
     assert np.mean((blind >= 0) == (truth(val) >= 0)) < 0.65  # the cues here say nothing about it
 
 
@@ -303,3 +315,52 @@ def test_direction_probe_on_a_tiny_checkpoint(tiny_checkpoint: Path, tmp_path: P
     best = result["rules"]["hindsight on S"]["gain"][0]
     assert all(r["gain"][0] <= best + 1e-12 for r in result["rules"].values())
     assert result["rules"]["always −m"]["plus_share"] == 0.0
+
+
+# --- the turning-back probe (turning.py) ------------------------------------------------
+
+
+def test_turning_probe_groups_greedys_own_decisions_after_a_largest_move(
+    tiny_checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The decisions it looks at are those of greedy's own evaluation that follow a ±5 move,
+    grouped by what greedy did next; δ is the sum of the streams, and S a difference of shares."""
+    from circumspect_train.evaluate import evaluate_policy, load_trained, trained_env
+
+    model, payload = load_trained(tiny_checkpoint, torch.device("cpu"))
+    env = trained_env(model, payload, "plain", 2, 0, "val")
+    plus, minus = env.actions.index(5), env.actions.index(-5)
+
+    def sweeping(out: StepOutput) -> torch.Tensor:
+        # The tiny model's own Q never picks ±5: a policy of its state that always does, in
+        # either direction (so that it both continues and reverses), the same for both probes.
+        q = torch.zeros_like(out.q)
+        q[torch.arange(q.shape[0]), torch.where(out.embedding[:, 0] >= 0, plus, minus)] = 1.0
+        return q
+
+    monkeypatch.setattr(model, "policy_q", sweeping)
+    rounds, frames = 6, 3
+    found = turning.collect(model, env, rounds, frames, seed=0, progress=False)
+    taken = evaluate_policy(model, env, "greedy", rounds, 0, 0.1, torch.device("cpu"), False)["actions"]
+    want = {g: 0 for g in turning.GROUPS}
+    for row in taken:
+        for i in range(1, frames):
+            if row[i - 1] in (plus, minus):
+                reverse = minus if row[i - 1] == plus else plus
+                want["reverses" if row[i] == reverse else "continues" if row[i] == row[i - 1] else "other"] += 1
+    assert {g: len(found[g]["delta"]) for g in turning.GROUPS} == want
+    assert want["reverses"] > 0 and want["continues"] > 0
+    for group in found.values():
+        summed = np.sum([group[s] for s in streams.STREAMS], axis=0)
+        np.testing.assert_allclose(group["delta"], summed, rtol=1e-5, atol=1e-5)
+        assert all(-1.0 <= s <= 1.0 for s in group["success"])
+    monkeypatch.undo()  # the probe's own run loads the checkpoint afresh
+    out = tmp_path / "turning"
+    result = turning.probe(
+        turning.TurningArgs(checkpoint=str(tiny_checkpoint), out=str(out), num_envs=2, threads=1,
+                            episodes=rounds * 2, frames=frames, progress=False)
+    )  # fmt: skip
+    assert json.loads((out / "turning.json").read_text()) == result
+    assert set(result["groups"]) == {*turning.GROUPS, "all"}
+    with pytest.raises(ValueError, match="frames"):
+        turning.collect(model, env, 1, env.steps, seed=0, progress=False)

@@ -678,21 +678,28 @@ def test_the_weight_average_follows_the_trained_weights_and_changes_nothing_else
         train(tiny_args(tmp_path, run_name="bad", updates=1, ema_decay=1.0))
 
 
+def straight_and_resumed_replays(tmp_path: Path, flags: dict[str, object], key: str) -> tuple[dict, list]:
+    """Train 4 updates straight and 2 + 2 resumed with ``flags``; assert the two end bit for bit
+    alike, weights and the replay buffer ``key``; return the straight checkpoint and its buffer."""
+    straight = train(tiny_args(tmp_path, run_name="straight", updates=4, **flags))
+    train(tiny_args(tmp_path, run_name="resumed", updates=2, **flags))
+    resumed = train(tiny_args(tmp_path, run_name="resumed", updates=4, resume=True, **flags))
+    a, b = checkpoint.load(straight / "checkpoint.pt"), checkpoint.load(resumed / "checkpoint.pt")
+    for name, value in a["model"].items():
+        assert torch.equal(b["model"][name], value), name
+    kept = a["state"][key][0]
+    for (inputs_a, targets_a), (inputs_b, targets_b) in zip(kept, b["state"][key][0], strict=True):
+        assert torch.equal(targets_a, targets_b)
+        assert all(torch.equal(x, y) for x, y in zip(inputs_a, inputs_b, strict=True))
+    return a, kept
+
+
 def test_the_q_replay_steps_the_q_head_alone_and_resumes_bit_for_bit(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     replay = {"q_replay_updates": 2, "q_replay_steps": 3, "q_replay_batch": 2, "checkpoint_every": 2}
-    straight = train(tiny_args(tmp_path, run_name="straight", updates=4, **replay))
-    train(tiny_args(tmp_path, run_name="resumed", updates=2, **replay))
-    resumed = train(tiny_args(tmp_path, run_name="resumed", updates=4, resume=True, **replay))
-    a, b = checkpoint.load(straight / "checkpoint.pt"), checkpoint.load(resumed / "checkpoint.pt")
-    for key, value in a["model"].items():
-        assert torch.equal(b["model"][key], value), key
+    a, kept = straight_and_resumed_replays(tmp_path, replay, "q_replay")
     # The buffer holds the last 2 updates' peeked states: 2 frames x 2 envs each.
-    kept = a["state"]["q_replay"][0]
     assert len(kept) == 2 and [len(targets) for _, targets in kept] == [4, 4]
-    for (inputs_a, targets_a), (inputs_b, targets_b) in zip(kept, b["state"]["q_replay"][0], strict=True):
-        assert torch.equal(targets_a, targets_b)
-        assert all(torch.equal(x, y) for x, y in zip(inputs_a, inputs_b, strict=True))
     # Only the Q head took the extra steps: 1 + 3 per update for it, 1 for the rest.
     optimizer = a["optimizer"]
     q_group = optimizer["param_groups"][1]  # parameter_groups: the rest, the Q head, the readout
@@ -705,6 +712,34 @@ def test_the_q_replay_steps_the_q_head_alone_and_resumes_bit_for_bit(tmp_path: P
         train(tiny_args(tmp_path, run_name="plain", updates=4, checkpoint_every=2)) / "checkpoint.pt"
     )
     assert not torch.equal(plain["model"]["q_head.value.0.weight"], a["model"]["q_head.value.0.weight"])
+
+
+def test_the_direction_head_replays_its_sweep_targets_alone_and_resumes_bit_for_bit(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    head = {
+        "direction_head": True, "sweep_frames": 2, "direction_replay_updates": 2, "direction_replay_steps": 3,
+        "direction_replay_batch": 2, "checkpoint_every": 2,
+    }  # fmt: skip
+    a, kept = straight_and_resumed_replays(tmp_path, head, "direction_replay")
+    config = checkpoint.model_config_of(a)
+    assert config.direction_head and config.direction_moves == (6, 0)  # +5 and -5 of the default moves
+    # The buffer holds the last 2 updates' first frames: 2 envs each, targets the sweeps' δ difference.
+    assert [len(targets) for _, targets in kept] == [2, 2]
+    # Its own Adam group (the last), 1 + 3 steps per update; the rest took 1 per update.
+    optimizer = a["optimizer"]
+    group = optimizer["param_groups"][-1]
+    assert group["lr"] == Args().direction_lr
+    assert len(group["params"]) == len(list(SceneModel(config).direction.parameters()))  # type: ignore[union-attr]
+    steps = {i: float(state["step"]) for i, state in optimizer["state"].items()}
+    assert {steps[i] for i in group["params"]} == {16.0}
+    assert {steps[i] for i in steps if i not in group["params"]} == {4.0}
+    # Evaluation loads the head with the checkpoint.
+    from circumspect_train.evaluate import load_trained
+
+    model, _ = load_trained(tmp_path / "runs" / "straight" / "checkpoint.pt", torch.device("cpu"))
+    assert model.direction is not None
+    with pytest.raises(ValueError, match="sweep_frames"):
+        train(tiny_args(tmp_path, run_name="bad", direction_head=True))
 
 
 def test_the_q_replay_keeps_the_last_updates_and_samples_their_rows() -> None:

@@ -44,11 +44,8 @@ from circumspect_train.evaluate import (
     load_trained,
     trained_env,
 )
-from circumspect_train.model import NUM_PAIRS, SceneModel
+from circumspect_train.model import DirectionHead, DirectionInputs, SceneModel
 from circumspect_train.probe import PROBE_TAU, CheckpointProbeArgs
-
-PAIR_FEATURES = 4
-"""Per pair: presence probability and camera-base x, y, z."""
 
 
 @dataclass
@@ -110,13 +107,10 @@ def collect(model: SceneModel, env: cs.BatchEnv, rounds: int, seed: int, progres
         out, _ = model.step(frame, None)
         queries = streams.frame_labels(labels, model.config.resolution, device).queries
         heads = model.heads(out.embedding, queries, out.pairs)
-        assert heads.pair_presence is not None and heads.pair_position is not None
-        pairs.append(torch.cat([heads.pair_presence.sigmoid()[..., None], heads.pair_position], dim=2).float().cpu())
-        q = out.q.float().cpu()
-        coverage = torch.zeros_like(q)
-        if frame.lookahead is not None and frame.lookahead.next_unseen is not None:
-            coverage = frame.lookahead.next_unseen.float().cpu()
-        cues.append(torch.stack([q[:, plus] - q[:, minus], coverage[:, plus] - coverage[:, minus]], dim=1))
+        assert out.pairs is not None
+        inputs = model.direction_inputs(out.embedding, out.q, out.pairs, frame.lookahead, (plus, minus))
+        pairs.append(inputs.pairs.cpu())
+        cues.append(inputs.cues.cpu())
         enumerated_x += [float(p[:, 2].sum()) for p in streams.enumerated_objects(heads)]
     runs = [
         evaluate_policy(model, env, f"static{m:+d}", rounds, seed, PROBE_TAU, device, progress) for m in (move, -move)
@@ -131,56 +125,21 @@ def collect(model: SceneModel, env: cs.BatchEnv, rounds: int, seed: int, progres
     )
 
 
-def mirrored(pairs: torch.Tensor, cues: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The same inputs seen in the scene's mirror image: x → −x, and +m and −m swap places."""
-    flipped = pairs.clone()
-    flipped[..., 1] = -flipped[..., 1]
-    return flipped, -cues
-
-
-class DirectionFit(torch.nn.Module):
-    """A predictor of how much better +m's sweep is than −m's: a per-pair MLP (the pair's
-    features and identity) summed over pairs, plus a linear term of the cues, minus the same of
-    the mirror image, so that the mirror image gives exactly the negated prediction."""
-
-    def __init__(self, hidden: int = 32, use_pairs: bool = True) -> None:
-        super().__init__()
-        self.use_pairs = use_pairs
-        self.per_pair = torch.nn.Sequential(
-            torch.nn.Linear(PAIR_FEATURES + NUM_PAIRS, hidden),
-            torch.nn.ReLU(),
-            torch.nn.Linear(hidden, hidden),
-            torch.nn.ReLU(),
-            torch.nn.Linear(hidden, 1),
-        )
-        self.cue = torch.nn.Linear(2, 1, bias=False)
-        self.register_buffer("identity", torch.eye(NUM_PAIRS), persistent=False)
-
-    def _half(self, pairs: torch.Tensor, cues: torch.Tensor) -> torch.Tensor:
-        out = self.cue(cues)[:, 0]
-        if self.use_pairs:
-            ident = self.identity.expand(pairs.shape[0], -1, -1)
-            out = out + self.per_pair(torch.cat([pairs, ident], dim=2))[..., 0].sum(dim=1)
-        return out
-
-    def forward(self, pairs: torch.Tensor, cues: torch.Tensor) -> torch.Tensor:
-        return self._half(pairs, cues) - self._half(*mirrored(pairs, cues))
-
-
 def fit(
     sweeps: Sweeps, target: np.ndarray, steps: int, lr: float, weight_decay: float, hidden: int, use_pairs: bool,
     seed: int,
-) -> DirectionFit:  # fmt: skip
-    """A :class:`DirectionFit` regressed (mean squared error, full batch) on ``target`` [N]
+) -> DirectionHead:  # fmt: skip
+    """A :class:`model.DirectionHead` regressed (mean squared error, full batch) on ``target`` [N]
     scaled to unit spread."""
     torch.manual_seed(seed)
     y = torch.as_tensor(target, dtype=torch.float32)
     y = y / y.std().clamp_min(1e-12)
-    net = DirectionFit(hidden, use_pairs)
+    net = DirectionHead(hidden, use_pairs)
+    inputs = DirectionInputs(sweeps.pairs, sweeps.cues)
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     for _ in range(steps):
         opt.zero_grad()
-        loss = (net(sweeps.pairs, sweeps.cues) - y).pow(2).mean()
+        loss = (net(inputs) - y).pow(2).mean()
         loss.backward()
         opt.step()
     return net
@@ -230,7 +189,7 @@ def probe(args: DirectionArgs) -> dict[str, Any]:
         )  # fmt: skip
         with torch.no_grad():
             rules[f"fit on {'δ' if measure == 'delta' else 'S'}, {'pairs + cues' if use_pairs else 'cues'}"] = (
-                net(val.pairs, val.cues).numpy() >= 0
+                net(DirectionInputs(val.pairs, val.cues)).numpy() >= 0
             )
     rules["hindsight on δ"] = better_plus(val, "delta") >= 0
     rules["hindsight on S"] = better_plus(val, "success") >= 0

@@ -45,7 +45,7 @@ import csv
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -127,6 +127,9 @@ class EvalArgs(BatchArgs):
     last_weights: bool = False
     """Evaluate the last update's weights, not their running average (a checkpoint trained
     with ``--ema-decay 0`` holds only those)."""
+    direction_hold: int | None = None
+    """With a checkpoint that has the direction head: act on its first prediction for this many
+    decisions instead of the checkpoint's own ``direction_hold``."""
     title: str | None = None
     """Plot title; default names the setup."""
     progress: bool = True
@@ -159,7 +162,7 @@ def choose_actions(
             raise ValueError(f"policy {policy}: move {move} is not in the action set {env.actions}")
         return np.full(batch, env.actions.index(move), dtype=np.int64)
     if policy in ("greedy", "sweep-greedy"):  # sweep-greedy: evaluate_policy keeps the first move
-        return out.q.argmax(dim=1).cpu().numpy()
+        return model.policy_q(out).argmax(dim=1).cpu().numpy()
     if policy == "greedy-unvisited":
         # The learned Q head's best move among those to views not seen yet this episode (all
         # moves where every one leads to a seen view).
@@ -167,7 +170,7 @@ def choose_actions(
             raise ValueError(f"policy {policy}: needs a model with a camera rig (odometry)")
         fresh = visited.counts.gather(1, rig.view_table[views.to(rig.device)]) == 0  # [B, A]
         fresh |= ~fresh.any(dim=1, keepdim=True)
-        q = out.q.to(fresh.device).masked_fill(~fresh, float("-inf"))
+        q = model.policy_q(out).to(fresh.device).masked_fill(~fresh, float("-inf"))
         return q.argmax(dim=1).cpu().numpy()
     if policy == "oracle":
         # The one-step oracle: per env, the action whose next view gives the lowest δ.
@@ -528,6 +531,10 @@ def _evaluate(args: EvalArgs) -> dict[str, Any]:
     device = pick_device(args.device)
     ckpt_path = Path(args.checkpoint)
     model, payload = load_trained(ckpt_path, device, args.last_weights)
+    if args.direction_hold is not None:
+        if model.direction is None or args.direction_hold < 1:
+            raise ValueError("direction_hold needs a checkpoint with the direction head, and a value of at least 1")
+        model.config = replace(model.config, direction_hold=args.direction_hold)
     setup = args.setup or payload["state"]["args"]["setup"]
     num_envs = batch_size(args.num_envs, args.episodes)
     rounds = -(-args.episodes // num_envs)

@@ -123,6 +123,22 @@ class ModelConfig:
     the mean of the two sides. The head still sees the same inputs for a move and for the
     opposite move in the mirror image, but it can tell whether a move heads toward the
     objects and toward views not yet seen. Off in a config that does not name it."""
+    direction_head: bool = False
+    """With ``pairs``: a head of its own for the first move's direction (:class:`DirectionHead`).
+    At the first frame of an episode it reads each pair's presence and position and the Q
+    head's and the coverage input's ±m differences, and predicts how much lower the δ of a
+    sweep of +m is than that of −m; the policies act on the Q head's values with the ±m pair's
+    difference set to that prediction (:meth:`SceneModel.policy_q`). Trained on sweep twins'
+    δ (``train.Args.sweep_frames``). Off in a config that does not name it."""
+    direction_hidden: int = 32
+    """Width of the direction head's per-pair MLP."""
+    direction_hold: int = 1
+    """With the direction head: the decisions of an episode, from the first on, whose ±m
+    difference the first frame's prediction sets (it predicts a sweep of that many frames or
+    more, ``train.Args.sweep_frames``); 1: the first decision only."""
+    direction_moves: tuple[int, int] | None = None
+    """The action indices of +m and −m, the moves whose difference the direction head sets
+    (set from the env's action set where the head is on)."""
 
 
 PAPER_DESIGN = {
@@ -184,8 +200,8 @@ def config_from_dict(data: dict[str, Any]) -> ModelConfig:
     """Inverse of :func:`config_to_dict`."""
     data = dict(data)
     data["resolution"] = tuple(data["resolution"])
-    for key in ("cnn_channels", "input_mean", "input_std", "point_mean", "point_std"):
-        if key in data:
+    for key in ("cnn_channels", "input_mean", "input_std", "point_mean", "point_std", "direction_moves"):
+        if data.get(key) is not None:
             data[key] = tuple(data[key])
     return ModelConfig(**data)
 
@@ -266,6 +282,11 @@ class ModelState(NamedTuple):
 
     lstm: tuple[torch.Tensor, torch.Tensor]
     pairs: PairState | None = None
+    direction: torch.Tensor | None = None
+    """[B] the direction head's prediction at the episode's first frame, while it still sets
+    the ±m difference (``direction_hold``), else None."""
+    held: int = 0
+    """Decisions that ``direction`` has set so far."""
 
     def repeat(self, n: int) -> ModelState:
         """The state of every env, ``n`` times over (rows of copy 0 first), to step several
@@ -276,7 +297,8 @@ class ModelState(NamedTuple):
 
         h, c = self.lstm
         pairs = None if self.pairs is None else PairState(*(rows(x) for x in self.pairs))
-        return ModelState((rows(h), rows(c)), pairs)
+        direction = None if self.direction is None else rows(self.direction)
+        return ModelState((rows(h), rows(c)), pairs, direction, self.held)
 
 
 class StepOutput(NamedTuple):
@@ -288,6 +310,9 @@ class StepOutput(NamedTuple):
     """[B, A]."""
     pairs: PairState | None = None
     dense: DenseOutput | None = None
+    direction: torch.Tensor | None = None
+    """[B] with the direction head, at the episode's first ``direction_hold`` frames: its
+    prediction at the first frame of how much lower +m's sweep's δ is than −m's (else None)."""
 
 
 class Queries(NamedTuple):
@@ -575,6 +600,57 @@ class QHead(nn.Module):
         return moved, next_visits
 
 
+DIRECTION_PAIR_FEATURES = 4
+"""Per pair, what the direction head reads: presence probability and camera-base x, y, z."""
+
+
+class DirectionInputs(NamedTuple):
+    """What the direction head reads for B states (detached)."""
+
+    pairs: torch.Tensor
+    """[B, 48, 4] each pair's presence probability and camera-base x, y, z."""
+    cues: torch.Tensor
+    """[B, 2] of +m minus −m: the Q head's value and the coverage input's share (0 without one)."""
+
+
+def mirrored(x: DirectionInputs) -> DirectionInputs:
+    """The same inputs seen in the scene's mirror image: x → −x, and +m and −m swap places."""
+    flipped = x.pairs.clone()
+    flipped[..., 1] = -flipped[..., 1]
+    return DirectionInputs(flipped, -x.cues)
+
+
+class DirectionHead(nn.Module):
+    """A predictor of how much better +m's sweep is than −m's: a per-pair MLP (the pair's
+    features and identity) summed over pairs, plus a linear term of the cues, minus the same of
+    the mirror image, so that the mirror image gives exactly the negated prediction (it has no
+    direction of its own). ``use_pairs=False`` keeps the cues' term alone."""
+
+    def __init__(self, hidden: int = 32, use_pairs: bool = True) -> None:
+        super().__init__()
+        self.use_pairs = use_pairs
+        self.per_pair = nn.Sequential(
+            nn.Linear(DIRECTION_PAIR_FEATURES + NUM_PAIRS, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, 1),
+        )
+        self.cue = nn.Linear(2, 1, bias=False)
+        self.register_buffer("identity", torch.eye(NUM_PAIRS), persistent=False)
+
+    def _half(self, x: DirectionInputs) -> torch.Tensor:
+        out = self.cue(x.cues)[:, 0]
+        if self.use_pairs:
+            ident = self.identity.expand(x.pairs.shape[0], -1, -1)
+            out = out + self.per_pair(torch.cat([x.pairs, ident], dim=2))[..., 0].sum(dim=1)
+        return out
+
+    def forward(self, x: DirectionInputs) -> torch.Tensor:
+        """[B] predicted δ(sweep −m) − δ(sweep +m)."""
+        return self._half(x) - self._half(mirrored(x))
+
+
 class SceneModel(nn.Module):
     """5-layer CNN → 1 LSTM layer → BN, 4 FC layers, BN → s_i → seven stream heads and Q.
 
@@ -619,6 +695,15 @@ class SceneModel(nn.Module):
             self.exists_head = PairScoreHead(e, hh)
             self.locate_head = QueryHead(e, hh, 3)
         self.q_head = QHead(config, total_views)
+        self.direction: DirectionHead | None = None
+        if config.direction_head:
+            if not self.pairs or config.direction_moves is None:
+                raise ValueError(
+                    "the direction head needs the per-pair readout and the ±m action indices (direction_moves)"
+                )
+            if config.direction_hold < 1:
+                raise ValueError(f"direction_hold must be at least 1, got {config.direction_hold}")
+            self.direction = DirectionHead(config.direction_hidden)
 
     def step(self, frame: FrameInput, state: ModelState | None) -> tuple[StepOutput, ModelState]:
         """One frame (``envs.frame_input``) → its :class:`StepOutput` and the next state."""
@@ -632,7 +717,46 @@ class SceneModel(nn.Module):
             dense, seen = self.readout(stride4, cell_points(normalised), cell_points(frame.points))
             pairs = PairMemory.update(None if state is None else state.pairs, seen, frame.motion)
         q = self.q_head(s, pairs, frame.lookahead)
-        return StepOutput(s, q, pairs, dense), ModelState((h, c), pairs)
+        direction, held = None, 0
+        if self.direction is not None and state is None:
+            assert pairs is not None and self.config.direction_moves is not None
+            direction = self.direction(self.direction_inputs(s, q, pairs, frame.lookahead, self.config.direction_moves))
+            held = 1
+        elif state is not None and state.direction is not None and state.held < self.config.direction_hold:
+            direction, held = state.direction, state.held + 1
+        return StepOutput(s, q, pairs, dense, direction), ModelState((h, c), pairs, direction, held)
+
+    def direction_inputs(
+        self, s: torch.Tensor, q: torch.Tensor, pairs: PairState, lookahead: Lookahead | None, moves: tuple[int, int]
+    ) -> DirectionInputs:
+        """What the direction head reads of a state (detached): each pair's presence probability
+        and position, and the ±m differences (``moves``: the indices of +m and −m) of the Q
+        values ``q`` and of the coverage input."""
+        plus, minus = moves
+        with torch.no_grad():
+            presence = self.memory.presence_logits(pairs, s).sigmoid()
+            per_pair = torch.cat([presence[..., None], pairs.position], dim=2).float()
+            coverage = torch.zeros_like(q)
+            if lookahead is not None and lookahead.next_unseen is not None:
+                coverage = lookahead.next_unseen.to(q.dtype)
+            cues = torch.stack([q[:, plus] - q[:, minus], coverage[:, plus] - coverage[:, minus]], dim=1).float()
+        return DirectionInputs(per_pair.detach(), cues.detach())
+
+    def policy_q(self, out: StepOutput) -> torch.Tensor:
+        """The values the policies act on: the Q head's, except that at an episode's first frame
+        with the direction head the ±m pair keeps its mean and takes the head's prediction as its
+        difference (Q(+m) − Q(−m) estimates the same δ difference, in the same units, under the
+        sweep targets). Detached."""
+        q = out.q.detach()
+        if out.direction is None:
+            return q
+        assert self.config.direction_moves is not None
+        plus, minus = self.config.direction_moves
+        q = q.clone()
+        mean = 0.5 * (q[:, plus] + q[:, minus])
+        half = 0.5 * out.direction.detach().to(q.dtype)
+        q[:, plus], q[:, minus] = mean + half, mean - half
+        return q
 
     def heads(self, s: torch.Tensor, queries: Queries, pairs: PairState | None = None) -> HeadOutputs:
         """Every head's output from scene embeddings ``s`` [N, E], their queries (each [N, 2])

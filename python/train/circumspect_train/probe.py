@@ -144,7 +144,7 @@ def collect(
             for name, gain in per_action.items():
                 gains[name].append(centred(gain.view(n_actions, batch).T).cpu())
             frame_of.append(torch.full((batch,), i + 1))
-            greedy = out.q.argmax(dim=1).cpu()
+            greedy = model.policy_q(out).argmax(dim=1).cpu()
             drawn = torch.randint(0, n_actions, (batch,), generator=behaviour)
             actions = torch.where(torch.rand(batch, generator=behaviour) < explore, drawn, greedy)
             obs, labels = env.step(actions.numpy())

@@ -21,11 +21,13 @@ of recent updates: :class:`QReplay` keeps their inputs and targets for extra Q-o
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
 import circumspect as cs
-from circumspect_train.model import QInputs, cat_q_inputs
+from circumspect_train.model import QInputs
 
 
 def epsilon(episode: int, decay: float = 0.9999, start: float = 1.0, floor: float = 0.0) -> float:
@@ -75,39 +77,43 @@ def q_loss(q: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     return ((q - targets) ** 2).mean()
 
 
-class QReplay:
-    """The peeked states of the last ``updates`` updates: the Q head's inputs (detached, on
-    the CPU) and their peek targets, for extra Q-only steps (``train.Args.q_replay_updates``).
-    Sampling is seeded by the caller, and :meth:`state` / :meth:`load` carry the buffer
-    through a checkpoint, so a resumed run replays what an unbroken one would."""
+class Replay:
+    """The kept states of the last ``updates`` updates: a head's inputs (a NamedTuple of
+    tensors of type ``kind``, detached, on the CPU) and their targets, for extra steps of that
+    head alone (``train.Args.q_replay_updates``, ``direction_replay_updates``). Sampling is
+    seeded by the caller, and :meth:`state` / :meth:`load` carry the buffer through a
+    checkpoint, so a resumed run replays what an unbroken one would."""
 
-    def __init__(self, updates: int) -> None:
+    def __init__(self, updates: int, kind: Any = QInputs) -> None:
         if updates < 1:
-            raise ValueError(f"a Q replay keeps at least 1 update, got {updates}")
+            raise ValueError(f"a replay keeps at least 1 update, got {updates}")
         self.updates = updates
-        self.parts: list[tuple[QInputs, torch.Tensor]] = []
-        self._all: tuple[QInputs, torch.Tensor] | None = None
+        self.kind = kind
+        self.parts: list[tuple[Any, torch.Tensor]] = []
+        self._all: tuple[Any, torch.Tensor] | None = None
         """Every kept state as one batch, made once per change of ``parts``."""
 
     def __len__(self) -> int:
         return sum(len(targets) for _, targets in self.parts)
 
-    def add(self, inputs: QInputs, targets: torch.Tensor) -> None:
-        """Keep one update's peeked states (dropping the oldest update beyond ``updates``)."""
-        if inputs.s.shape[0] != targets.shape[0]:
-            raise ValueError(f"{inputs.s.shape[0]} states but {targets.shape[0]} target rows")
-        cpu = QInputs(*(x.detach().cpu() for x in inputs))
+    def add(self, inputs: Any, targets: torch.Tensor) -> None:
+        """Keep one update's states (dropping the oldest update beyond ``updates``)."""
+        if inputs[0].shape[0] != targets.shape[0]:
+            raise ValueError(f"{inputs[0].shape[0]} states but {targets.shape[0]} target rows")
+        cpu = self.kind(*(x.detach().cpu() for x in inputs))
         self._keep([*self.parts, (cpu, targets.detach().cpu())])
 
-    def sample(self, size: int, generator: torch.Generator, device: torch.device) -> tuple[QInputs, torch.Tensor]:
+    def sample(self, size: int, generator: torch.Generator, device: torch.device) -> tuple[Any, torch.Tensor]:
         """``size`` states drawn without replacement (all of them when fewer are kept)."""
         if not self.parts:
-            raise ValueError("the Q replay is empty")
+            raise ValueError("the replay is empty")
         if self._all is None:
-            self._all = cat_q_inputs([p[0] for p in self.parts]), torch.cat([p[1] for p in self.parts])
+            fields = len(self.kind._fields)
+            inputs = self.kind(*(torch.cat([p[0][k] for p in self.parts]) for k in range(fields)))
+            self._all = inputs, torch.cat([p[1] for p in self.parts])
         inputs, targets = self._all
         rows = torch.randperm(len(targets), generator=generator)[:size]
-        return QInputs(*(x[rows].to(device) for x in inputs)), targets[rows].to(device)
+        return self.kind(*(x[rows].to(device) for x in inputs)), targets[rows].to(device)
 
     def state(self) -> list[tuple[tuple[torch.Tensor, ...], torch.Tensor]]:
         """The kept states, for a checkpoint."""
@@ -115,8 +121,15 @@ class QReplay:
 
     def load(self, state: list[tuple[tuple[torch.Tensor, ...], torch.Tensor]]) -> None:
         """Restore what :meth:`state` returned."""
-        self._keep([(QInputs(*(x.cpu() for x in inputs)), targets.cpu()) for inputs, targets in state])
+        self._keep([(self.kind(*(x.cpu() for x in inputs)), targets.cpu()) for inputs, targets in state])
 
-    def _keep(self, parts: list[tuple[QInputs, torch.Tensor]]) -> None:
+    def _keep(self, parts: list[tuple[Any, torch.Tensor]]) -> None:
         self.parts = parts[-self.updates :]
         self._all = None
+
+
+class QReplay(Replay):
+    """The Q head's replay: :class:`Replay` of its :class:`model.QInputs`."""
+
+    def __init__(self, updates: int) -> None:
+        super().__init__(updates, QInputs)

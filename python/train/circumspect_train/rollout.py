@@ -20,7 +20,7 @@ import circumspect as cs
 from circumspect_train import rl, streams
 from circumspect_train.envs import frame_input, largest_moves, peek_next_delta, peek_sweeps, visit
 from circumspect_train.geometry import Rig, Visits
-from circumspect_train.model import ModelState, QInputs, SceneModel, cat_q_inputs
+from circumspect_train.model import DirectionInputs, ModelState, QInputs, SceneModel, cat_q_inputs
 from circumspect_train.perception import DenseOutput, PairState, cat_states
 
 
@@ -63,6 +63,13 @@ class Episode(NamedTuple):
     sweep_targets: torch.Tensor | None = None
     """Their targets [B, 2]: the two sweeps' mean δ (:func:`envs.peek_sweeps`), each below
     their mean."""
+    direction: torch.Tensor | None = None
+    """With sweep twins and the direction head: its predictions at the first frame [B] (with
+    graph), else None."""
+    direction_targets: torch.Tensor | None = None
+    """Their targets [B]: the −m sweep's mean δ minus the +m sweep's."""
+    direction_inputs: DirectionInputs | None = None
+    """What the direction head read there (detached), for its replay."""
 
 
 def peek_advantages(
@@ -118,8 +125,9 @@ def run_episode(
     (:func:`peek_advantages`, with ``peek_bootstrap`` as its γ), before the action is drawn;
     with ``keep_peek_inputs`` the Q head's inputs there are kept too (for the Q replay). With
     ``twins`` (one sweep twin per group, :func:`envs.peek_sweeps`), the first frame's ±m
-    moves also get sweep targets. The peek and sweep targets' δ sums the ``reward_streams``
-    (default: all seven).
+    moves also get sweep targets, and the direction head (if the model has one) its target
+    and inputs. The actions are ε-greedy on :meth:`SceneModel.policy_q`. The peek and sweep
+    targets' δ sums the ``reward_streams`` (default: all seven).
 
     Acting needs only s_i, the pair memory and Q per frame; the stream heads then run once on
     all T·B frames. Env b of group g is row g·(B / groups) + b.
@@ -142,6 +150,9 @@ def run_episode(
     sweep_q: list[torch.Tensor] = []
     sweep_targets: list[torch.Tensor] = []
     sweep_columns = list(largest_moves(envs[0].actions, "sweep twins")) if twins is not None else []
+    directions: list[torch.Tensor] = []
+    direction_targets: list[torch.Tensor] = []
+    direction_inputs: list[DirectionInputs] = []
     for i in range(steps):
         group_s, group_labels, group_q, group_pairs, group_dense = [], [], [], [], []
         for g, env in enumerate(envs):
@@ -205,8 +216,16 @@ def run_episode(
                 )  # [2, B]
                 sweep_targets.append((swept.mean(dim=0, keepdim=True) - swept).T)
                 sweep_q.append(out.q[:, sweep_columns])
+                if out.direction is not None:
+                    assert out.pairs is not None
+                    directions.append(out.direction)
+                    direction_targets.append(swept[1] - swept[0])
+                    moves = (sweep_columns[0], sweep_columns[1])
+                    direction_inputs.append(
+                        model.direction_inputs(out.embedding, out.q, out.pairs, frame.lookahead, moves)
+                    )
                 timer["peek"] += time.perf_counter() - t0
-            actions = rl.epsilon_greedy(out.q, eps, action_rng)
+            actions = rl.epsilon_greedy(model.policy_q(out), eps, action_rng)
             group_q.append(out.q.gather(1, actions.to(device)[:, None]).squeeze(1))
             if pool is not None:
                 pending[g] = pool.submit(timed_step, env, actions.numpy())
@@ -245,6 +264,9 @@ def run_episode(
         cat_q_inputs(peek_inputs) if peek_inputs else None,
         torch.cat(sweep_q) if sweep_q else None,
         torch.cat(sweep_targets) if sweep_targets else None,
+        torch.cat(directions) if directions else None,
+        torch.cat(direction_targets) if direction_targets else None,
+        DirectionInputs(*(torch.cat([x[k] for x in direction_inputs]) for k in range(2))) if direction_inputs else None,
     )
 
 

@@ -46,7 +46,7 @@ from circumspect_train.envs import (
     sweep_actions,
 )
 from circumspect_train.jobs import progress_bar
-from circumspect_train.model import ModelConfig, SceneModel, model_config
+from circumspect_train.model import DirectionInputs, ModelConfig, SceneModel, model_config
 from circumspect_train.rollout import Episode, q_target_correlation, run_episode, view_cache_hit_share
 
 # Logged metrics that measure time, not learning: they differ between any two runs, so
@@ -129,6 +129,24 @@ class Args(EnvArgs):
     visit counts enter oriented along the move (x times its direction; the views ahead and
     behind) instead of as |x| and the two sides added: the same symmetry, keeping which side
     of the move the pairs and the seen views lie on."""
+    direction_head: bool | None = None
+    """Override: a head of its own for the first move's direction (off in every preset): at an
+    episode's first frame it reads each pair's presence and position and the Q head's and the
+    coverage input's ±m differences, and sets the difference of the ±m moves' values that the
+    policies act on. It learns from the sweep twins' δ (needs ``sweep_frames``): the −m sweep's
+    mean δ minus the +m sweep's."""
+    direction_hold: int | None = None
+    """Override: with the direction head, the decisions of an episode, from the first on, whose
+    ±m difference the first frame's prediction sets (1 in every preset)."""
+    direction_lr: float = 3e-3
+    """Adam learning rate of the direction head."""
+    direction_replay_updates: int = 100
+    """With the direction head: keep its inputs and targets of the last this many updates, and
+    after each update take ``direction_replay_steps`` more Adam steps of the head alone on them."""
+    direction_replay_steps: int = 4
+    """Direction-head-only steps per update."""
+    direction_replay_batch: int = 256
+    """States per direction-head-only step."""
     lr: float = 2e-3
     """Adam learning rate (of everything but the readout's own layers and the Q head)."""
     readout_lr: float = 6e-3
@@ -253,6 +271,8 @@ def model_config_from_args(args: Args, n_actions: int, n_views: int = 36, n_ring
         q_coverage=args.q_coverage,
         q_mirror=args.q_mirror,
         q_mirror_signed=args.q_mirror_signed,
+        direction_head=args.direction_head,
+        direction_hold=args.direction_hold,
     )
 
 
@@ -276,14 +296,17 @@ def design_flags(preset: str) -> list[str]:
 
 def parameter_groups(model: SceneModel, args: Args) -> list[dict[str, Any]]:
     """Adam parameter groups: the per-pair readout at ``readout_lr``, the Q head at ``q_lr``,
-    everything else at ``lr``."""
+    the direction head at ``direction_lr``, everything else at ``lr``."""
     named = list(model.named_parameters())
     readout = [p for name, p in named if name.startswith("readout.")]
     q_head = [p for name, p in named if name.startswith("q_head.")]
-    rest = [p for name, p in named if not name.startswith(("readout.", "q_head."))]
+    direction = [p for name, p in named if name.startswith("direction.")]
+    rest = [p for name, p in named if not name.startswith(("readout.", "q_head.", "direction."))]
     groups: list[dict[str, Any]] = [{"params": rest, "lr": args.lr}, {"params": q_head, "lr": args.q_lr}]
     if readout:
         groups.append({"params": readout, "lr": args.readout_lr})
+    if direction:
+        groups.append({"params": direction, "lr": args.direction_lr})
     return groups
 
 
@@ -433,6 +456,11 @@ def _check_args(args: Args) -> None:
         raise ValueError(
             "q_replay_updates replays peeked states: it needs q_target=peek and peek_frames >= 1 or peek_first"
         )
+    if args.direction_replay_updates < 0 or args.direction_replay_steps < 1 or args.direction_replay_batch < 1:
+        raise ValueError(
+            f"direction_replay_updates must be >= 0 and direction_replay_steps, direction_replay_batch >= 1, got "
+            f"{args.direction_replay_updates}, {args.direction_replay_steps}, {args.direction_replay_batch}"
+        )
 
 
 def env_groups(args: Args) -> int:
@@ -451,9 +479,16 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     w_exists = exists_weight(args, model.config)
     optimizer = make_optimizer(model, args)
     replay = _q_replay(args, model)
+    direction_replay = (
+        rl.Replay(args.direction_replay_updates, DirectionInputs)
+        if model.direction is not None and args.direction_replay_updates
+        else None
+    )
     average = WeightAverage(model, args.ema_decay) if args.ema_decay else None
     start_update = (
-        _resume(args, ranks, run_dir, device, model, optimizer, action_rng, replay, average) if args.resume else 0
+        _resume(args, ranks, run_dir, device, model, optimizer, action_rng, replay, average, direction_replay)
+        if args.resume
+        else 0
     )
     if args.source != "live":
         for _ in range(start_update):  # a resumed run continues after the scenes it has seen
@@ -464,7 +499,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
     run_log = _open_run_dir(args, run_dir, start_update) if ranks.is_main else None
 
     def save(update: int) -> None:
-        _save_checkpoint(args, ranks, run_dir, model, optimizer, action_rng, update, replay, average)
+        _save_checkpoint(args, ranks, run_dir, model, optimizer, action_rng, update, replay, average, direction_replay)
 
     timer = {"env": 0.0, "env_busy": 0.0, "peek": 0.0, "total": 0.0}
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="env") if len(envs) > 1 else None
@@ -499,8 +534,19 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
         optimizer.step()
-        if replay is not None:
-            _replay_q(args, ranks, model, optimizer, replay, episode, update, device)
+        if replay is not None and episode.peek_inputs is not None and episode.peek_targets is not None:
+            replay.add(episode.peek_inputs, episode.peek_targets)
+            _replay_steps(
+                args, ranks, model.q_head, model.q_head.score, optimizer, replay, update, device,
+                args.q_replay_steps, args.q_replay_batch, 0,
+            )  # fmt: skip
+        if direction_replay is not None and episode.direction_inputs is not None:
+            assert model.direction is not None and episode.direction_targets is not None
+            direction_replay.add(episode.direction_inputs, episode.direction_targets)
+            _replay_steps(
+                args, ranks, model.direction, model.direction, optimizer, direction_replay, update, device,
+                args.direction_replay_steps, args.direction_replay_batch, 1,
+            )  # fmt: skip
         if average is not None:
             average.update(model)
         if device.type == "cuda":
@@ -577,7 +623,12 @@ def _model_config(args: Args, env: cs.BatchEnv) -> ModelConfig:
     """:func:`model_config_from_args` fitted to ``env``'s actions, views and camera rings."""
     scene_config = env.config
     n_rings = max(1, len(scene_config.elevations_deg))
-    return model_config_from_args(args, env.n_actions, scene_config.n_views, n_rings)
+    config = model_config_from_args(args, env.n_actions, scene_config.n_views, n_rings)
+    if config.direction_head:
+        if not args.sweep_frames:
+            raise ValueError("the direction head learns from the sweep twins: it needs sweep_frames >= 1")
+        config = dataclasses.replace(config, direction_moves=largest_moves(env.actions, "the direction head"))
+    return config
 
 
 def _resume(
@@ -590,19 +641,21 @@ def _resume(
     action_rng: torch.Generator,
     replay: rl.QReplay | None = None,
     average: WeightAverage | None = None,
+    direction_replay: rl.Replay | None = None,
 ) -> int:
-    """Load the run's checkpoint into the model, the optimizer, every RNG, the Q replay (this
-    rank's states; the last saved rank's where the checkpoint has fewer) and the weight
-    average; returns its update."""
+    """Load the run's checkpoint into the model, the optimizer, every RNG, the Q and direction
+    replays (this rank's states; the last saved rank's where the checkpoint has fewer) and the
+    weight average; returns its update."""
     ckpt_path = run_dir / "checkpoint.pt"
     payload = checkpoint.load(ckpt_path, map_location=device)
     checkpoint.load_model_state(model, payload, ckpt_path)
     checkpoint.load_optimizer_state(optimizer, payload, ckpt_path)
     start_update = int(payload["state"]["update"])
     set_rng_states(payload["state"]["rng"][min(ranks.rank, len(payload["state"]["rng"]) - 1)], action_rng)
-    if replay is not None:
-        kept = payload["state"].get("q_replay") or [[]]
-        replay.load(kept[min(ranks.rank, len(kept) - 1)])
+    for buffer, key in ((replay, "q_replay"), (direction_replay, "direction_replay")):
+        if buffer is not None:
+            kept = payload["state"].get(key) or [[]]
+            buffer.load(kept[min(ranks.rank, len(kept) - 1)])
     if average is not None:
         if not checkpoint.has_average(payload):
             raise checkpoint.CheckpointError(
@@ -664,16 +717,25 @@ def _save_checkpoint(
     update: int,
     replay: rl.QReplay | None = None,
     average: WeightAverage | None = None,
+    direction_replay: rl.Replay | None = None,
 ) -> None:
-    """Write the checkpoint after ``update`` updates, with every rank's RNG states and Q
-    replay and the weight average (a collective: every rank calls it; the main rank writes)."""
-    states: list[Any] = [(rng_states(action_rng), None if replay is None else replay.state())]
+    """Write the checkpoint after ``update`` updates, with every rank's RNG states, Q and
+    direction replays and the weight average (a collective: every rank calls it; the main
+    rank writes)."""
+    states: list[Any] = [
+        (
+            rng_states(action_rng),
+            None if replay is None else replay.state(),
+            None if direction_replay is None else direction_replay.state(),
+        )
+    ]
     if ranks.world_size > 1:
         gathered: list[Any] = [None] * ranks.world_size
         dist.all_gather_object(gathered, states[0])
         states = gathered
-    replays = [kept for _, kept in states]
-    states = [rng for rng, _ in states]
+    replays = [kept for _, kept, _ in states]
+    direction_replays = [kept for _, _, kept in states]
+    states = [rng for rng, _, _ in states]
     if ranks.is_main:
         state = {
             "update": update,
@@ -681,6 +743,7 @@ def _save_checkpoint(
             "epsilon": rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor),
             "rng": states,
             "q_replay": replays if replay is not None else None,
+            "direction_replay": direction_replays if direction_replay is not None else None,
             "args": asdict(args),
             "world_size": ranks.world_size,
             "code": checkpoint.code_fingerprint(),
@@ -721,29 +784,30 @@ def _q_replay(args: Args, model: SceneModel) -> rl.QReplay | None:
     return rl.QReplay(args.q_replay_updates)
 
 
-def _replay_q(
+def _replay_steps(
     args: Args,
     ranks: Rank,
-    model: SceneModel,
+    head: torch.nn.Module,
+    score: Any,
     optimizer: torch.optim.Optimizer,
-    replay: rl.QReplay,
-    episode: Episode,
+    replay: rl.Replay,
     update: int,
     device: torch.device,
+    steps: int,
+    batch: int,
+    salt: int,
 ) -> None:
-    """Keep this update's peeked states and take ``q_replay_steps`` Q-only steps on the
-    replay (only the Q head has gradients, so Adam moves nothing else). The draws are seeded
-    by (seed, rank, update), so a resumed run draws what an unbroken one would; under DDP
-    the ranks average their Q head gradients."""
-    if episode.peek_inputs is None or episode.peek_targets is None:
-        return
-    replay.add(episode.peek_inputs, episode.peek_targets)
-    generator = torch.Generator().manual_seed(args.seed * 1_000_003 + ranks.rank * 10_007 + update)
-    params = list(model.q_head.parameters())
-    for _ in range(args.q_replay_steps):
-        inputs, targets = replay.sample(args.q_replay_batch, generator, device)
+    """Take ``steps`` Adam steps of ``head`` alone on ``batch`` states drawn from ``replay``
+    (``score`` maps a drawn batch of inputs to the head's predictions; only ``head`` has
+    gradients, so Adam moves nothing else). The draws are seeded by (seed, rank, update,
+    ``salt``: one per replay), so a resumed run draws what an unbroken one would; under DDP
+    the ranks average the head's gradients."""
+    generator = torch.Generator().manual_seed(args.seed * 1_000_003 + ranks.rank * 10_007 + update + salt * 7_919_111)
+    params = list(head.parameters())
+    for _ in range(steps):
+        inputs, targets = replay.sample(batch, generator, device)
         optimizer.zero_grad(set_to_none=True)
-        rl.q_loss(model.q_head.score(inputs), targets).backward()
+        rl.q_loss(score(inputs), targets).backward()
         if ranks.world_size > 1:
             for p in params:
                 if p.grad is not None:
@@ -792,6 +856,8 @@ def _losses(args: Args, episode: Episode, w_exists: float, device: torch.device)
             q_loss = rl.q_loss(episode.peek_q, episode.peek_targets)
         if episode.sweep_q is not None and episode.sweep_targets is not None:
             q_loss = q_loss + rl.q_loss(episode.sweep_q, episode.sweep_targets)
+        if episode.direction is not None and episode.direction_targets is not None:
+            q_loss = q_loss + rl.q_loss(episode.direction, episode.direction_targets)
     elif args.q_target == "advantage":
         q_loss = rl.q_loss(episode.q_taken, rl.advantage_targets(returns))
     else:
