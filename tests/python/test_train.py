@@ -740,6 +740,17 @@ def test_the_direction_head_replays_its_sweep_targets_alone_and_resumes_bit_for_
     assert model.direction is not None
     with pytest.raises(ValueError, match="sweep_frames"):
         train(tiny_args(tmp_path, run_name="bad", direction_head=True))
+    # With sweeps on every other update only, the head learns from updates 0 and 2 alone.
+    sparse = train(tiny_args(tmp_path, run_name="sparse", updates=4, sweep_every=2, **head))
+    sparse_state = checkpoint.load(sparse / "checkpoint.pt")
+    kept = sparse_state["state"]["direction_replay"][0]
+    assert [len(targets) for _, targets in kept] == [2, 2]
+    first_update = checkpoint.load(train(tiny_args(tmp_path, run_name="one", updates=1, **head)) / "checkpoint.pt")
+    assert torch.equal(kept[0][1], first_update["state"]["direction_replay"][0][0][1])  # update 0's targets
+    group = sparse_state["optimizer"]["param_groups"][-1]["params"]
+    assert {float(sparse_state["optimizer"]["state"][i]["step"]) for i in group} == {2.0 * (1 + 3)}
+    with pytest.raises(ValueError, match="sweep_every"):
+        train(tiny_args(tmp_path, run_name="bad", sweep_every=0))
 
 
 def test_the_q_replay_keeps_the_last_updates_and_samples_their_rows() -> None:

@@ -64,10 +64,9 @@ class Episode(NamedTuple):
     """Their targets [B, 2]: the two sweeps' mean δ (:func:`envs.peek_sweeps`), each below
     their mean."""
     direction: torch.Tensor | None = None
-    """With sweep twins and the direction head: its predictions at the first frame [B] (with
-    graph), else None."""
+    """With the direction head: its predictions at the first frame [B] (with graph), else None."""
     direction_targets: torch.Tensor | None = None
-    """Their targets [B]: the −m sweep's mean δ minus the +m sweep's."""
+    """With sweep twins, their targets [B]: the −m sweep's mean δ minus the +m sweep's."""
     direction_inputs: DirectionInputs | None = None
     """What the direction head read there (detached), for its replay."""
 
@@ -218,13 +217,14 @@ def run_episode(
                 sweep_q.append(out.q[:, sweep_columns])
                 if out.direction is not None:
                     assert out.pairs is not None
-                    directions.append(out.direction)
                     direction_targets.append(swept[1] - swept[0])
                     moves = (sweep_columns[0], sweep_columns[1])
                     direction_inputs.append(
                         model.direction_inputs(out.embedding, out.q, out.pairs, frame.lookahead, moves)
                     )
                 timer["peek"] += time.perf_counter() - t0
+            if i == 0 and out.direction is not None:
+                directions.append(out.direction)
             actions = rl.epsilon_greedy(model.policy_q(out), eps, action_rng)
             group_q.append(out.q.gather(1, actions.to(device)[:, None]).squeeze(1))
             if pool is not None:

@@ -187,6 +187,9 @@ class Args(EnvArgs):
     that move is, averaged over its next this many frames (seen through a twin env's ``peek``,
     no gradient): the greedy policy keeps its first move, so that move sets the direction of a
     whole sweep, where a peek sees one frame (0: off)."""
+    sweep_every: int = 1
+    """With ``sweep_frames``: run the sweep twins on every this many updates only (updates 0,
+    N, 2N, …), which divides their cost by N; the other updates have no sweep targets."""
     q_replay_updates: int = 0
     """With ``q_target=peek`` and the detached action-conditioned Q head: keep the peeked states
     of the last this many updates, and after each update take ``q_replay_steps`` more Adam
@@ -441,6 +444,8 @@ def _check_args(args: Args) -> None:
         raise ValueError(f"peek_bootstrap must be in [0, 1), got {args.peek_bootstrap}")
     if args.peek_window < 0:
         raise ValueError(f"peek_window must be >= 0 (0: every decision), got {args.peek_window}")
+    if args.sweep_every < 1:
+        raise ValueError(f"sweep_every must be at least 1, got {args.sweep_every}")
     if not 0 <= args.sweep_frames <= args.steps - 1:
         raise ValueError(f"sweep_frames must be in [0, steps - 1 = {args.steps - 1}], got {args.sweep_frames}")
     if args.sweep_frames and (args.q_target != "peek" or args.source != "live"):
@@ -521,12 +526,13 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         timer_before = dict(timer)
         eps = rl.epsilon(update, args.eps_decay, args.eps_start, args.eps_floor)
         obs_labels = _reset_envs(args, ranks, envs, update, timer)
-        if twins is not None:  # the same seeds: the same scenes, start views and queries
-            _reset_envs(args, ranks, twins, update, timer)
+        swept = twins if twins is not None and update % args.sweep_every == 0 else None
+        if swept is not None:  # the same seeds: the same scenes, start views and queries
+            _reset_envs(args, ranks, swept, update, timer)
         peek_at = peeked_frames(args, action_rng)
         episode = run_episode(
             net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
-            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap, twins, args.reward_streams,
+            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap, swept, args.reward_streams,
         )  # fmt: skip
         losses = _losses(args, episode, w_exists, device)
         loss = losses.supervised + args.q_coef * losses.q
@@ -856,8 +862,13 @@ def _losses(args: Args, episode: Episode, w_exists: float, device: torch.device)
             q_loss = rl.q_loss(episode.peek_q, episode.peek_targets)
         if episode.sweep_q is not None and episode.sweep_targets is not None:
             q_loss = q_loss + rl.q_loss(episode.sweep_q, episode.sweep_targets)
-        if episode.direction is not None and episode.direction_targets is not None:
-            q_loss = q_loss + rl.q_loss(episode.direction, episode.direction_targets)
+        if episode.direction is not None:
+            if episode.direction_targets is not None:
+                q_loss = q_loss + rl.q_loss(episode.direction, episode.direction_targets)
+            elif dist.is_available() and dist.is_initialized():
+                # An update without sweeps (sweep_every) has no target; under DDP every parameter
+                # must still be in the graph.
+                q_loss = q_loss + 0.0 * episode.direction.sum()
     elif args.q_target == "advantage":
         q_loss = rl.q_loss(episode.q_taken, rl.advantage_targets(returns))
     else:
