@@ -9,7 +9,6 @@ import json
 import math
 import subprocess
 import sys
-import types
 from dataclasses import replace
 from pathlib import Path
 
@@ -974,11 +973,12 @@ def test_greedy_unvisited_takes_the_best_q_among_the_moves_to_views_not_seen_yet
     q[0, moves.index(0)], q[0, moves.index(2)] = 3.0, 2.0
     q[1, moves.index(5)], q[1, moves.index(-2)], q[1, moves.index(-5)] = 3.0, 2.5, 1.0
     q[2, moves.index(0)] = 1.0
-    out = types.SimpleNamespace(q=q)
+    out = StepOutput(torch.zeros(3, 16), q)
+    model = SceneModel(tiny_small_config(env))  # no direction head: the policies act on q itself
     rig = Rig(env.config, CPU, table)
 
     def pick(policy: str, seen: geometry.Visits | None) -> list[int]:
-        chosen = evaluate.choose_actions(policy, out, env, None, None, views, seen, rig, None, CPU)  # type: ignore[arg-type]
+        chosen = evaluate.choose_actions(policy, out, env, model, None, views, seen, rig, None, CPU)  # type: ignore[arg-type]
         return [int(moves[a]) for a in chosen]  # type: ignore[call-overload]
 
     assert pick("greedy-unvisited", visited) == [2, -5, 0]
