@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 import torch
 from torch import nn
@@ -470,9 +470,13 @@ class QInputs(NamedTuple):
     """[B, A] the share of the area each action's view would show for the first time."""
 
 
-def cat_q_inputs(parts: list[QInputs]) -> QInputs:
-    """Several batches of Q inputs as one (rows of ``parts[0]`` first)."""
-    return QInputs(*(torch.cat([p[k] for p in parts]) for k in range(len(QInputs._fields))))
+Rows = TypeVar("Rows", bound=tuple)
+
+
+def cat_rows(parts: list[Rows]) -> Rows:
+    """Several batches of a NamedTuple of tensors (:class:`QInputs`, :class:`DirectionInputs`)
+    as one, field by field (rows of ``parts[0]`` first)."""
+    return type(parts[0])(*(torch.cat([p[k] for p in parts]) for k in range(len(parts[0]))))
 
 
 def _axis_distance(position: torch.Tensor) -> torch.Tensor:

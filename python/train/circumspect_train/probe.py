@@ -35,7 +35,8 @@ from circumspect_train import rl, streams
 from circumspect_train.cli import parse, run_cli
 from circumspect_train.envs import BatchArgs, frame_input, peek, pick_device, rig_for, visit
 from circumspect_train.evaluate import load_trained, trained_env
-from circumspect_train.model import QHead, QInputs, SceneModel, cat_q_inputs
+from circumspect_train.geometry import Rig, Visits
+from circumspect_train.model import ModelState, QHead, QInputs, SceneModel, cat_rows
 
 TARGETS = ("delta", "enumerate", "success")
 """The one-step advantages a head is scored against (and fitted on)."""
@@ -101,6 +102,25 @@ def centred(gain: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
+def peeked_outcomes(
+    model: SceneModel,
+    env: cs.BatchEnv,
+    state: ModelState,
+    views: torch.Tensor,
+    visited: Visits | None,
+    rig: Rig | None,
+    device: torch.device,
+) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """What every action would lead to (:func:`envs.peek`): each stream's next-frame loss and
+    S at τ = :data:`PROBE_TAU`, each [A·B] (action a's envs at rows a·B..)."""
+    seen = peek(model, env, state, views, visited, rig, device)
+    losses = streams.stream_losses(seen.heads, seen.labels)
+    truths = [t for _, lab in seen.observations for t in streams.true_objects(lab)]
+    success = cs.success_rate_batch(streams.enumerated_objects(seen.heads), truths, PROBE_TAU)
+    return losses, torch.as_tensor(np.asarray(success), dtype=torch.float32, device=device)
+
+
+@torch.no_grad()
 def collect(
     model: SceneModel, env: cs.BatchEnv, rounds: int, frames: int, explore: float, seed: int, progress: bool = False
 ) -> ProbeStates:
@@ -132,15 +152,8 @@ def collect(
             views = torch.as_tensor(np.asarray(labels["view"]), device=device)
             out, state = model.step(frame, state)
             inputs.append(model.q_head.inputs(out.embedding, out.pairs, frame.lookahead))
-            seen = peek(model, env, state, views, visited, rig, device)
-            losses = streams.stream_losses(seen.heads, seen.labels)
-            truths = [t for _, lab in seen.observations for t in streams.true_objects(lab)]
-            success = cs.success_rate_batch(streams.enumerated_objects(seen.heads), truths, PROBE_TAU)
-            per_action = {
-                "delta": -streams.delta(losses),
-                "enumerate": -losses["enumerate"],
-                "success": torch.as_tensor(np.asarray(success), dtype=torch.float32, device=device),
-            }
+            losses, success = peeked_outcomes(model, env, state, views, visited, rig, device)
+            per_action = {"delta": -streams.delta(losses), "enumerate": -losses["enumerate"], "success": success}
             for name, gain in per_action.items():
                 gains[name].append(centred(gain.view(n_actions, batch).T).cpu())
             frame_of.append(torch.full((batch,), i + 1))
@@ -149,7 +162,7 @@ def collect(
             actions = torch.where(torch.rand(batch, generator=behaviour) < explore, drawn, greedy)
             obs, labels = env.step(actions.numpy())
             previous = views
-    cpu = cat_q_inputs(inputs)
+    cpu = cat_rows(inputs)
     return ProbeStates(
         QInputs(*(t.cpu() for t in cpu)),
         {name: torch.cat(parts) for name, parts in gains.items()},

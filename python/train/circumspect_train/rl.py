@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 import circumspect as cs
-from circumspect_train.model import QInputs
+from circumspect_train.model import QInputs, cat_rows
 
 
 def epsilon(episode: int, decay: float = 0.9999, start: float = 1.0, floor: float = 0.0) -> float:
@@ -84,7 +84,7 @@ class Replay:
     seeded by the caller, and :meth:`state` / :meth:`load` carry the buffer through a
     checkpoint, so a resumed run replays what an unbroken one would."""
 
-    def __init__(self, updates: int, kind: Any = QInputs) -> None:
+    def __init__(self, updates: int, kind: Any) -> None:
         if updates < 1:
             raise ValueError(f"a replay keeps at least 1 update, got {updates}")
         self.updates = updates
@@ -108,9 +108,7 @@ class Replay:
         if not self.parts:
             raise ValueError("the replay is empty")
         if self._all is None:
-            fields = len(self.kind._fields)
-            inputs = self.kind(*(torch.cat([p[0][k] for p in self.parts]) for k in range(fields)))
-            self._all = inputs, torch.cat([p[1] for p in self.parts])
+            self._all = cat_rows([p[0] for p in self.parts]), torch.cat([p[1] for p in self.parts])
         inputs, targets = self._all
         rows = torch.randperm(len(targets), generator=generator)[:size]
         return self.kind(*(x[rows].to(device) for x in inputs)), targets[rows].to(device)

@@ -20,7 +20,7 @@ import circumspect as cs
 from circumspect_train import rl, streams
 from circumspect_train.envs import frame_input, largest_moves, peek_next_delta, peek_sweeps, visit
 from circumspect_train.geometry import Rig, Visits
-from circumspect_train.model import DirectionInputs, ModelState, QInputs, SceneModel, cat_q_inputs
+from circumspect_train.model import DirectionInputs, ModelState, QInputs, SceneModel, cat_rows
 from circumspect_train.perception import DenseOutput, PairState, cat_states
 
 
@@ -261,12 +261,12 @@ def run_episode(
         metrics,
         torch.cat(peek_q) if peek_q else None,
         torch.cat(peek_targets) if peek_targets else None,
-        cat_q_inputs(peek_inputs) if peek_inputs else None,
+        cat_rows(peek_inputs) if peek_inputs else None,
         torch.cat(sweep_q) if sweep_q else None,
         torch.cat(sweep_targets) if sweep_targets else None,
         torch.cat(directions) if directions else None,
         torch.cat(direction_targets) if direction_targets else None,
-        DirectionInputs(*(torch.cat([x[k] for x in direction_inputs]) for k in range(2))) if direction_inputs else None,
+        cat_rows(direction_inputs) if direction_inputs else None,
     )
 
 

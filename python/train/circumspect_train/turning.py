@@ -25,10 +25,10 @@ from tqdm import tqdm
 import circumspect as cs
 from circumspect_train import streams
 from circumspect_train.cli import parse, run_cli
-from circumspect_train.envs import frame_input, largest_moves, peek, pick_device, rig_for, visit
+from circumspect_train.envs import frame_input, largest_moves, pick_device, rig_for, visit
 from circumspect_train.evaluate import batch_size, load_trained, trained_env
 from circumspect_train.model import SceneModel
-from circumspect_train.probe import PROBE_TAU, CheckpointProbeArgs
+from circumspect_train.probe import CheckpointProbeArgs, peeked_outcomes
 
 MEASURES = ("delta", "success", *streams.STREAMS)
 """Per decision: δ, S and each stream's loss, as reversing's gain over continuing."""
@@ -76,15 +76,10 @@ def collect(model: SceneModel, env: cs.BatchEnv, rounds: int, frames: int, seed:
             out, state = model.step(frame, state)
             act = model.policy_q(out).argmax(dim=1).cpu().numpy()
             if last is not None:
-                seen = peek(model, env, state, views, visited, rig, device)
-                losses = {
-                    k: v.view(n_actions, batch).cpu().numpy()
-                    for k, v in streams.stream_losses(seen.heads, seen.labels).items()
-                }
-                losses["delta"] = sum(losses[k] for k in streams.STREAMS)
-                truths = [t for _, lab in seen.observations for t in streams.true_objects(lab)]
-                enumerated = streams.enumerated_objects(seen.heads)
-                success = np.asarray(cs.success_rate_batch(enumerated, truths, PROBE_TAU)).reshape(n_actions, batch)
+                peeked, peeked_success = peeked_outcomes(model, env, state, views, visited, rig, device)
+                peeked["delta"] = streams.delta(peeked)
+                losses = {k: v.view(n_actions, batch).cpu().numpy() for k, v in peeked.items()}
+                success = peeked_success.view(n_actions, batch).cpu().numpy()
                 for b in range(batch):
                     if last[b] not in (plus, minus):
                         continue
