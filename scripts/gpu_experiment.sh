@@ -9,8 +9,8 @@
 #   UPDATES=2 EPISODES=16 DEVICE=cpu RESOLUTION=32 NUM_ENVS=4 BENCH=0 scripts/gpu_experiment.sh   # CPU check
 #
 # DESIGN=ours (default) trains the paper's sizes with this project's enumerate and Q heads:
-# every head and on/off choice of the `small` preset, read from it (train.design_flags), and
-# peek targets. DESIGN=paper trains the paper's own design (LSTM decoder with Hungarian
+# every head and on/off choice of the `small` preset and its reward streams, read from it
+# (train.design_flags; the direction head with 5-frame sweep twins), and peek targets. DESIGN=paper trains the paper's own design (LSTM decoder with Hungarian
 # matching, Monte-Carlo Q targets). The budget is a number of updates, with
 # MAX_MINUTES as a safety cap that ends training (with a checkpoint) if the GPU is slower.
 set -euo pipefail
@@ -42,7 +42,7 @@ case "$DESIGN" in
   paper) preset_design=paper; q_target=mc ;;
   *) echo "DESIGN must be ours or paper, got $DESIGN" >&2; exit 2 ;;
 esac
-# every on/off choice of the network and its enumerate head, as that preset sets them
+# every on/off choice of the network, its enumerate head and reward streams, as that preset sets them
 flags=$("$PY" -c "from circumspect_train.train import design_flags; print(*design_flags('$preset_design'))")
 read -ra design <<< "$flags"
 design+=(--q-target "$q_target")

@@ -41,12 +41,16 @@ from circumspect_train.model import (  # noqa: E402
     model_config,
 )
 from circumspect_train.train import (  # noqa: E402
+    DEFAULT_SWEEP_FRAMES,
+    PRESET_DIRECTION_HEAD,
+    PRESET_REWARD_STREAMS,
     TIMING_METRICS,
     Args,
     design_flags,
     model_config_from_args,
     peeked_frames,
     train,
+    with_preset_defaults,
 )
 
 TINY_MODEL = [
@@ -141,18 +145,59 @@ def test_design_flags_give_the_paper_preset_our_heads_and_keep_its_sizes() -> No
     on/off choice of the `small` preset, however the presets change."""
     small, paper = PRESETS["small"], PRESETS["paper"]
     argv = ["--preset", "paper", "--resolution", "128", *design_flags("small")]
-    got = model_config_from_args(parse(Args, "test", argv), n_actions=small.n_actions)
+    args = with_preset_defaults(parse(Args, "test", argv))
+    got = model_config_from_args(args, n_actions=small.n_actions)
     assert got.enumerate_head == "pairs" and got.q_mirror and got.q_memory and not paper.q_memory
     assert (got.lstm_hidden, got.embedding, got.cnn_channels) == (2048, 2048, paper.cnn_channels)
     for field in dataclasses.fields(ModelConfig):
         value = getattr(got, field.name)
-        if isinstance(value, (bool, str)):
+        if field.name == "direction_head":  # the small preset's training turns it on
+            assert value is PRESET_DIRECTION_HEAD["small"] is True
+        elif isinstance(value, (bool, str)):
             assert value == getattr(small, field.name), field.name
         else:
             assert value == getattr(paper, field.name), field.name
-    again = model_config_from_args(parse(Args, "test", ["--preset", "small", *design_flags("paper")]), n_actions=7)
+    assert args.reward_streams == PRESET_REWARD_STREAMS["small"] and "screen" not in args.reward_streams
+    assert args.sweep_frames == DEFAULT_SWEEP_FRAMES
+    back = with_preset_defaults(parse(Args, "test", ["--preset", "small", *design_flags("paper")]))
+    again = model_config_from_args(back, n_actions=7)
     assert again.enumerate_head == "decoder" and not again.q_mirror and not again.dueling
+    assert not again.direction_head and back.sweep_frames == 0 and set(back.reward_streams) == set(streams.STREAMS)
     assert "design_flags('$preset_design')" in (ROOT / "scripts" / "gpu_experiment.sh").read_text()
+
+
+@pytest.mark.parametrize(
+    ("given", "head", "sweep", "rewarded"),
+    [
+        ({}, True, DEFAULT_SWEEP_FRAMES, "no screen"),
+        ({"preset": "paper"}, False, 0, "all"),
+        ({"preset": "small-paper"}, False, 0, "all"),
+        ({"q_target": "mc"}, False, 0, "no screen"),  # the head learns from peeks: off where there are none
+        ({"q_target": "advantage"}, False, 0, "no screen"),
+        ({"source": "some/dataset"}, False, 0, "no screen"),  # and from live twins
+        ({"enumerate_head": "decoder"}, False, 0, "no screen"),  # it reads the per-pair readout
+        ({"steps": 4}, True, 3, "no screen"),  # a sweep fits in the episode
+        ({"direction_head": False}, False, 0, "no screen"),
+        ({"sweep_frames": 2}, True, 2, "no screen"),
+        ({"preset": "paper", "direction_head": True}, True, DEFAULT_SWEEP_FRAMES, "all"),
+        ({"reward_streams": ("count",)}, True, DEFAULT_SWEEP_FRAMES, ("count",)),
+    ],
+)
+def test_the_preset_fills_in_the_training_settings_that_a_run_leaves_to_it(
+    given: dict[str, object], head: bool, sweep: int, rewarded: str | tuple[str, ...]
+) -> None:
+    """``with_preset_defaults``: the small preset trains the direction head with 5-frame sweeps and
+    leaves the screen stream out of the rewards where nothing else is given; the paper's presets
+    keep the paper's δ and no head; given values stay; applying it twice changes nothing."""
+    args = with_preset_defaults(Args(**given))  # type: ignore[arg-type]
+    want = {"all": streams.STREAMS, "no screen": tuple(s for s in streams.STREAMS if s != "screen")}
+    assert (args.direction_head, args.sweep_frames) == (head, sweep)
+    assert args.reward_streams == (want[rewarded] if isinstance(rewarded, str) else rewarded)
+    assert with_preset_defaults(args) == args
+    # The rewards sum the plain δ (the paper's) where every stream is named.
+    assert streams.summed(args.reward_streams) == (None if rewarded == "all" else args.reward_streams)
+    with pytest.raises(ValueError, match="unknown model preset"):
+        with_preset_defaults(Args(preset="huge"))
 
 
 def test_reward_streams_sum_the_named_streams_and_bad_lists_are_refused() -> None:
@@ -559,8 +604,12 @@ def test_resume_continues_the_same_run(tmp_path: Path) -> None:
         torch.testing.assert_close(b["model"][key], value, rtol=0, atol=1e-6, msg=key)
     opt_a, opt_b = a["optimizer"]["state"], b["optimizer"]["state"]
     assert opt_a.keys() == opt_b.keys()
+    # The small preset trains the direction head, whose own group (the last) takes its replay's steps too.
+    direction = set(a["optimizer"]["param_groups"][-1]["params"])
+    assert a["state"]["args"]["direction_head"] and direction
     for index, state in opt_a.items():
-        assert float(state["step"]) == float(opt_b[index]["step"]) == 4.0
+        want = 4.0 * (1 + Args().direction_replay_steps) if index in direction else 4.0
+        assert float(state["step"]) == float(opt_b[index]["step"]) == want
         torch.testing.assert_close(opt_b[index]["exp_avg"], state["exp_avg"], rtol=0, atol=1e-6)
         torch.testing.assert_close(opt_b[index]["exp_avg_sq"], state["exp_avg_sq"], rtol=0, atol=1e-8)
     # The resumed run appended its TensorBoard log; a fresh run under the same name replaces
@@ -696,7 +745,8 @@ def straight_and_resumed_replays(tmp_path: Path, flags: dict[str, object], key: 
 
 def test_the_q_replay_steps_the_q_head_alone_and_resumes_bit_for_bit(tmp_path: Path) -> None:
     torch.set_num_threads(1)
-    replay = {"q_replay_updates": 2, "q_replay_steps": 3, "q_replay_batch": 2, "checkpoint_every": 2}
+    replay = {"q_replay_updates": 2, "q_replay_steps": 3, "q_replay_batch": 2, "checkpoint_every": 2,
+              "direction_head": False}  # fmt: skip
     a, kept = straight_and_resumed_replays(tmp_path, replay, "q_replay")
     # The buffer holds the last 2 updates' peeked states: 2 frames x 2 envs each.
     assert len(kept) == 2 and [len(targets) for _, targets in kept] == [4, 4]
@@ -739,7 +789,7 @@ def test_the_direction_head_replays_its_sweep_targets_alone_and_resumes_bit_for_
     model, _ = load_trained(tmp_path / "runs" / "straight" / "checkpoint.pt", torch.device("cpu"))
     assert model.direction is not None
     with pytest.raises(ValueError, match="sweep_frames"):
-        train(tiny_args(tmp_path, run_name="bad", direction_head=True))
+        train(tiny_args(tmp_path, run_name="bad", direction_head=True, sweep_frames=0))
     # With sweeps on every other update only, the head learns from updates 0 and 2 alone.
     sparse = train(tiny_args(tmp_path, run_name="sparse", updates=4, sweep_every=2, **head))
     sparse_state = checkpoint.load(sparse / "checkpoint.pt")

@@ -129,7 +129,8 @@ class ModelConfig:
     head's and the coverage input's ±m differences, and predicts how much lower the δ of a
     sweep of +m is than that of −m; the policies act on the Q head's values with the ±m pair's
     difference set to that prediction (:meth:`SceneModel.policy_q`). Trained on sweep twins'
-    δ (``train.Args.sweep_frames``). Off in a config that does not name it."""
+    δ (``train.Args.sweep_frames``). Off in every preset and in a config that does not name
+    it; a training run of the ``small`` preset turns it on (``train.with_preset_defaults``)."""
     direction_hidden: int = 32
     """Width of the direction head's per-pair MLP."""
     direction_hold: int = 1

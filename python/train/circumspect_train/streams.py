@@ -321,6 +321,12 @@ def check_reward_streams(names: tuple[str, ...] | None) -> None:
         raise ValueError(f"reward_streams must name each of some of the streams {STREAMS} at most once, got {names}")
 
 
+def summed(names: tuple[str, ...] | None) -> tuple[str, ...] | None:
+    """``names`` as the rewards sum them: None (δ itself, the plain sum of every stream) where
+    they name all seven, else ``names``."""
+    return None if names is None or set(names) == set(STREAMS) else names
+
+
 PRESENCE_THRESHOLD = 0.2
 """A pair is reported when its presence probability is above this (the per-pair decoding).
 

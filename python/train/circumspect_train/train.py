@@ -130,11 +130,13 @@ class Args(EnvArgs):
     behind) instead of as |x| and the two sides added: the same symmetry, keeping which side
     of the move the pairs and the seen views lie on."""
     direction_head: bool | None = None
-    """Override: a head of its own for the first move's direction (off in every preset): at an
-    episode's first frame it reads each pair's presence and position and the Q head's and the
-    coverage input's ±m differences, and sets the difference of the ±m moves' values that the
-    policies act on. It learns from the sweep twins' δ (needs ``sweep_frames``): the −m sweep's
-    mean δ minus the +m sweep's."""
+    """Override: a head of its own for the first move's direction: at an episode's first frame
+    it reads each pair's presence and position and the Q head's and the coverage input's ±m
+    differences, and sets the difference of the ±m moves' values that the policies act on. It
+    learns from the sweep twins' δ (needs ``sweep_frames``): the −m sweep's mean δ minus the
+    +m sweep's. Default: on in the ``small`` preset where the run can train it (``q_target``
+    peek, a live source and the per-pair readout; off otherwise), off in ``paper`` and
+    ``small-paper``."""
     direction_hold: int | None = None
     """Override: with the direction head, the decisions of an episode, from the first on, whose
     ±m difference the first frame's prediction sets (1 in every preset)."""
@@ -181,12 +183,13 @@ class Args(EnvArgs):
     """With ``q_target=peek``: each action's target also counts γ = this times the best Q of
     the state it leads to (the Q head's estimate, at the peeked frame, of what the following
     move gains there), so a view that sets up a good next move scores higher (0: one-step targets)."""
-    sweep_frames: int = 0
+    sweep_frames: int | None = None
     """With ``q_target=peek``: at the first decision of every episode, also regress Q of the
     two largest moves (±m, ±5 by default) on how much lower than their mean the δ of a sweep of
     that move is, averaged over its next this many frames (seen through a twin env's ``peek``,
     no gradient): the greedy policy keeps its first move, so that move sets the direction of a
-    whole sweep, where a peek sees one frame (0: off)."""
+    whole sweep, where a peek sees one frame (0: off). Default: 5 (at most ``steps`` − 1)
+    with the direction head, which learns from these sweeps, 0 without it."""
     sweep_every: int = 1
     """With ``sweep_frames``: run the sweep twins on every this many updates only (updates 0,
     N, 2N, …), which divides their cost by N; the other updates have no sweep targets."""
@@ -212,8 +215,10 @@ class Args(EnvArgs):
     definition, under which hiding the object lowers δ)."""
     reward_streams: tuple[str, ...] | None = None
     """The streams whose summed losses make the δ that the rewards and the Q targets are drops
-    of (default: all seven, the paper's δ). The supervised loss and the evaluation's δ always
-    sum all seven."""
+    of. Default: every stream but ``screen`` in the ``small`` preset (whose loss drops most
+    when the camera turns back to the objects it saw, docs/learning.md), all seven (the paper's
+    δ) in ``paper`` and ``small-paper``. The supervised loss and the evaluation's δ always sum
+    all seven."""
     eps_start: float = 1.0
     """ε_0 of the ε-greedy schedule."""
     eps_decay: float = 0.9999
@@ -250,6 +255,39 @@ def run_name(args: Args) -> str:
     return args.run_name or f"{args.exp_name}__{args.setup}__s{args.seed}"
 
 
+PRESET_REWARD_STREAMS: dict[str, tuple[str, ...]] = {
+    "paper": streams.STREAMS,
+    "small": tuple(name for name in streams.STREAMS if name != "screen"),
+    "small-paper": streams.STREAMS,
+}
+"""Each preset's ``reward_streams`` where a run does not give them."""
+
+PRESET_DIRECTION_HEAD: dict[str, bool] = {"paper": False, "small": True, "small-paper": False}
+"""Whether a run of each preset trains the direction head where it does not say (and can)."""
+
+DEFAULT_SWEEP_FRAMES = 5
+"""``sweep_frames`` where a run with the direction head does not give it."""
+
+
+def with_preset_defaults(args: Args) -> Args:
+    """``args`` with the training settings that it leaves to the preset filled in
+    (``direction_head``, ``sweep_frames``, ``reward_streams``), as :func:`train` runs them and
+    its ``args.json`` records them; given values are kept, so applying it twice changes nothing.
+    The preset's direction head is dropped where the run cannot train it (Monte-Carlo or
+    advantage targets, a dataset source, the LSTM decoder): it learns from live sweep twins'
+    peeks and reads the per-pair readout."""
+    preset = model_config(args.preset, enumerate_head=args.enumerate_head)  # a clear error for an unknown preset
+    head = args.direction_head
+    if head is None:
+        trainable = args.q_target == "peek" and args.source == "live" and preset.enumerate_head == "pairs"
+        head = PRESET_DIRECTION_HEAD[args.preset] and trainable
+    sweep = args.sweep_frames
+    if sweep is None:
+        sweep = min(DEFAULT_SWEEP_FRAMES, max(0, args.steps - 1)) if head else 0
+    rewarded = args.reward_streams if args.reward_streams is not None else PRESET_REWARD_STREAMS[args.preset]
+    return dataclasses.replace(args, direction_head=head, sweep_frames=sweep, reward_streams=tuple(rewarded))
+
+
 def model_config_from_args(args: Args, n_actions: int, n_views: int = 36, n_rings: int = 1) -> ModelConfig:
     """The preset with every given size flag applied, fitted to the env."""
     return model_config(
@@ -280,9 +318,10 @@ def model_config_from_args(args: Args, n_actions: int, n_views: int = 36, n_ring
 
 
 def design_flags(preset: str) -> list[str]:
-    """The flags that give any preset the design of ``preset``: its enumerate head and every
-    on/off choice of the network that has a flag (not its sizes). ``--preset paper`` with
-    ``design_flags("small")`` trains our heads at the paper's sizes (scripts/gpu_experiment.sh)."""
+    """The flags that give any preset the design of ``preset``: its enumerate head, every
+    on/off choice of the network that has a flag (not its sizes) and its reward streams.
+    ``--preset paper`` with ``design_flags("small")`` trains our heads and rewards at the
+    paper's sizes (scripts/gpu_experiment.sh)."""
     config = model_config(preset)
     flags = {f.name for f in dataclasses.fields(Args)}
     out: list[str] = []
@@ -290,11 +329,13 @@ def design_flags(preset: str) -> list[str]:
         if f.name not in flags:
             continue
         value, flag = getattr(config, f.name), "--" + f.name.replace("_", "-")
+        if f.name == "direction_head":  # a training default of the preset's, not its network's
+            value = PRESET_DIRECTION_HEAD[preset]
         if isinstance(value, bool):
             out.append(flag if value else "--no-" + flag[2:])
         elif isinstance(value, str):
             out += [flag, value]
-    return out
+    return [*out, "--reward-streams", *PRESET_REWARD_STREAMS[preset]]
 
 
 def parameter_groups(model: SceneModel, args: Args) -> list[dict[str, Any]]:
@@ -359,6 +400,7 @@ def set_rng_states(states: dict[str, Any], action_rng: torch.Generator) -> None:
 
 def train(args: Args) -> Path:
     """Run (or resume) a training run; returns its directory."""
+    args = with_preset_defaults(args)
     _check_args(args)
     ranks = init_distributed()
     if args.source != "live" and ranks.world_size > 1:
@@ -387,6 +429,7 @@ def train_or_continue(args: Args, fresh: bool = False) -> tuple[Path, str]:
     and so is every run with ``fresh``. ``circumspect-demo`` and ``circumspect-experiment``
     train through this. Returns the run directory and ``"trained"``, ``"continued"`` or
     ``"kept"``."""
+    args = with_preset_defaults(args)
     run_dir = Path(args.runs_dir) / run_name(args)
     ckpt_path = run_dir / "checkpoint.pt"
     if fresh or not ckpt_path.is_file():
@@ -422,7 +465,8 @@ def _settings(args: dict[str, Any]) -> dict[str, Any]:
 
 
 def _check_args(args: Args) -> None:
-    """Reject arguments no run can start with."""
+    """Reject arguments no run can start with (after :func:`with_preset_defaults`)."""
+    args = with_preset_defaults(args)
     if args.num_envs < 2:
         raise ValueError("num_envs must be at least 2 (batchnorm over the batch of envs)")
     if not 0.0 <= args.ema_decay < 1.0:
@@ -532,7 +576,8 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         peek_at = peeked_frames(args, action_rng)
         episode = run_episode(
             net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
-            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap, swept, args.reward_streams,
+            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap, swept,
+            streams.summed(args.reward_streams),
         )  # fmt: skip
         losses = _losses(args, episode, w_exists, device)
         loss = losses.supervised + args.q_coef * losses.q
@@ -850,7 +895,8 @@ class Losses(NamedTuple):
 def _losses(args: Args, episode: Episode, w_exists: float, device: torch.device) -> Losses:
     """The supervised and the Q loss of ``episode`` (with graph)."""
     deltas = episode.deltas
-    rewarded = deltas if args.reward_streams is None else streams.delta(episode.per_stream, args.reward_streams)
+    reward_streams = streams.summed(args.reward_streams)
+    rewarded = deltas if reward_streams is None else streams.delta(episode.per_stream, reward_streams)
     returns = torch.as_tensor(rl.q_targets(rewarded.detach().T.cpu().numpy(), args.gamma), device=device)
     supervised = deltas.mean() + (w_exists - 1.0) * episode.per_stream["exists"].mean()
     if episode.dense is not None:
