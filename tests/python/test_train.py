@@ -573,6 +573,25 @@ def test_train_then_eval_smoke(tmp_path: Path) -> None:
     assert "oracle" in proc.stdout
 
 
+def test_resume_continues_a_run_with_the_training_settings_it_had(tmp_path: Path) -> None:
+    """``--resume`` without the preset-dependent flags continues the run as it trained (here the
+    training of earlier defaults: no direction head, all seven streams rewarded), where the
+    preset would now choose otherwise; flags given on resume still count."""
+    torch.set_num_threads(1)
+    former = {"direction_head": False, "reward_streams": streams.STREAMS}
+    train(tiny_args(tmp_path, run_name="former", updates=1, checkpoint_every=1, **former))
+    run = train(tiny_args(tmp_path, run_name="former", updates=2, checkpoint_every=1, resume=True))
+    payload = checkpoint.load(run / "checkpoint.pt")
+    assert payload["state"]["update"] == 2 and not checkpoint.model_config_of(payload).direction_head
+    saved = json.loads((run / "args.json").read_text())
+    kept = (saved["direction_head"], saved["sweep_frames"], saved["reward_streams"])
+    assert kept == (False, 0, list(streams.STREAMS))
+    # Flags given on resume count: asked for the head (and so its sweeps), the model no longer
+    # fits the checkpoint, and the error says so.
+    with pytest.raises(checkpoint.CheckpointError, match="does not fit"):
+        train(tiny_args(tmp_path, run_name="former", updates=3, resume=True, direction_head=True))
+
+
 def test_torchrun_two_processes_gloo(tmp_path: Path) -> None:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -589,6 +608,8 @@ def test_torchrun_two_processes_gloo(tmp_path: Path) -> None:
     payload = checkpoint.load(runs / "ddp" / "checkpoint.pt")
     assert payload["state"]["episodes"] == 2 * 2 * 2
     assert len(payload["state"]["rng"]) == 2
+    # The small preset's training: the direction head and its sweep twins, in sync on both ranks.
+    assert payload["state"]["args"]["direction_head"] and payload["state"]["args"]["sweep_frames"] == STEPS - 1
 
 
 def test_resume_continues_the_same_run(tmp_path: Path) -> None:

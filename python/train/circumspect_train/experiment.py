@@ -18,7 +18,7 @@ checkpoint (``--no-resume`` starts over). A run left by other settings or other 
 trained again, and an evaluation of another checkpoint or of other arguments runs again.
 
 Two seeds run at a time, each in a process of its own with one torch thread (``--jobs``,
-``--threads``; ``--jobs`` does not change the numbers): 54 minutes on the 2-core VM with the
+``--threads``; ``--jobs`` does not change the numbers): 54 to 70 minutes on the 2-core VM with the
 defaults (docs/benchmarks.md, "Experiment"). It does not tune anything: settings come from
 the validation split, and this reports on the test split.
 """

@@ -91,7 +91,9 @@ class Args(EnvArgs):
     """Views kept per env for revisits within an episode (``BatchEnv(view_cache=...)``): a view
     seen again is copied, not rendered again (same bytes). 0 renders every frame."""
     preset: str = "small"
-    """Model sizes: ``small`` (2-core CPU) or ``paper`` (GPU)."""
+    """Model sizes and design: ``small`` (2-core CPU; ours, and the training defaults of
+    ``direction_head``, ``sweep_frames`` and ``reward_streams``), ``paper`` (GPU) or
+    ``small-paper`` (``small``'s sizes), both the paper's design."""
     cnn_channels: tuple[int, ...] | None = None
     """Override: output channels of the 5 conv layers."""
     lstm_hidden: int | None = None
@@ -228,7 +230,8 @@ class Args(EnvArgs):
     checkpoint_every: int = 50
     """Write the checkpoint every this many updates (and at the end)."""
     resume: bool = False
-    """Continue the run from its checkpoint (same run name)."""
+    """Continue the run from its checkpoint (same run name), with the direction head, sweep
+    frames and reward streams it trained with where they are not given (``as_resumed``)."""
     device: str = "auto"
     """``auto`` (CUDA if available), ``cpu``, ``cuda`` or ``cuda:N``."""
     torch_deterministic: bool = True
@@ -286,6 +289,26 @@ def with_preset_defaults(args: Args) -> Args:
         sweep = min(DEFAULT_SWEEP_FRAMES, max(0, args.steps - 1)) if head else 0
     rewarded = args.reward_streams if args.reward_streams is not None else PRESET_REWARD_STREAMS[args.preset]
     return dataclasses.replace(args, direction_head=head, sweep_frames=sweep, reward_streams=tuple(rewarded))
+
+
+def as_resumed(args: Args) -> Args:
+    """With ``resume``: ``args`` with the settings that it leaves to the preset taken from the
+    run's checkpoint instead (its direction head, sweep frames and reward streams, as it
+    trained), so that ``--resume`` continues a run as it was, also one of earlier defaults.
+    Unchanged without ``resume`` or a checkpoint."""
+    path = Path(args.runs_dir) / run_name(args) / "checkpoint.pt"
+    if not args.resume or not path.is_file():
+        return args
+    payload = checkpoint.load(path)
+    saved = payload["state"]["args"]
+    filled: dict[str, Any] = {}
+    if args.direction_head is None:  # and its sweeps, unless a head is asked for anew
+        filled["direction_head"] = checkpoint.model_config_of(payload).direction_head
+        if args.sweep_frames is None:
+            filled["sweep_frames"] = int(saved.get("sweep_frames") or 0)
+    if args.reward_streams is None:
+        filled["reward_streams"] = tuple(saved.get("reward_streams") or streams.STREAMS)
+    return dataclasses.replace(args, **filled)
 
 
 def model_config_from_args(args: Args, n_actions: int, n_views: int = 36, n_rings: int = 1) -> ModelConfig:
@@ -400,7 +423,7 @@ def set_rng_states(states: dict[str, Any], action_rng: torch.Generator) -> None:
 
 def train(args: Args) -> Path:
     """Run (or resume) a training run; returns its directory."""
-    args = with_preset_defaults(args)
+    args = with_preset_defaults(as_resumed(args))
     _check_args(args)
     ranks = init_distributed()
     if args.source != "live" and ranks.world_size > 1:
@@ -490,9 +513,10 @@ def _check_args(args: Args) -> None:
         raise ValueError(f"peek_window must be >= 0 (0: every decision), got {args.peek_window}")
     if args.sweep_every < 1:
         raise ValueError(f"sweep_every must be at least 1, got {args.sweep_every}")
-    if not 0 <= args.sweep_frames <= args.steps - 1:
-        raise ValueError(f"sweep_frames must be in [0, steps - 1 = {args.steps - 1}], got {args.sweep_frames}")
-    if args.sweep_frames and (args.q_target != "peek" or args.source != "live"):
+    sweep_frames = args.sweep_frames or 0  # an int here (with_preset_defaults)
+    if not 0 <= sweep_frames <= args.steps - 1:
+        raise ValueError(f"sweep_frames must be in [0, steps - 1 = {args.steps - 1}], got {sweep_frames}")
+    if sweep_frames and (args.q_target != "peek" or args.source != "live"):
         raise ValueError(
             "sweep_frames peeks live twin envs beside the peek targets: it needs q_target=peek and source=live"
         )
