@@ -31,7 +31,7 @@ TRAIN_SOURCES := $(shell find python/train -type f -name '*.py' -o -name pyproje
         bench bench-python clean
 
 help:
-	@echo "make demo    set everything up and run the small end-to-end experiment (about 9-12 min after setup on a 2-core VM; slower VMs take longer)"
+	@echo "make demo    set everything up and run the small end-to-end experiment (about 9-14 min after setup on a 2-core VM; slower VMs take longer)"
 	@echo "make experiment  the longer run: 3 training seeds per setup (about 54-70 min on a 2-core VM)"
 	@echo "make test    set everything up and run every test"
 	@echo "make bench   Rust benches (settle, render, assignment, step)"

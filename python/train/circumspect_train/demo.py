@@ -9,7 +9,7 @@ paired differences. The two setups run side by side, each in a process of its ow
 torch thread (``--jobs``, ``--threads``). It does a fixed amount of work, so a seed gives the
 same numbers on every run, with any ``--jobs`` and on any x86-64 CPU with AVX2 (``numerics``;
 docs/learning.md), and a slower machine takes longer rather than training less; the 2-core
-VM took 9 to 12 minutes (docs/benchmarks.md, "Demo"). ``--quick`` runs a few updates and
+VM took 9 to 14 minutes (docs/benchmarks.md, "Demo"). ``--quick`` runs a few updates and
 episodes only (for tests).
 """
 
