@@ -10,8 +10,9 @@
 #
 # DESIGN=ours (default) trains the paper's sizes with this project's enumerate and Q heads:
 # every head and on/off choice of the `small` preset and its reward streams, read from it
-# (train.design_flags; the direction head with 5-frame sweep twins), and peek targets. DESIGN=paper trains the paper's own design (LSTM decoder with Hungarian
-# matching, Monte-Carlo Q targets). The budget is a number of updates, with
+# (train.design_flags; the direction head with 5-frame sweep twins), and peek targets.
+# DESIGN=paper trains the paper's own design (LSTM decoder with Hungarian matching,
+# Monte-Carlo Q targets). The budget is a number of updates, with
 # MAX_MINUTES as a safety cap that ends training (with a checkpoint) if the GPU is slower.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -195,7 +195,8 @@ def test_the_preset_fills_in_the_training_settings_that_a_run_leaves_to_it(
     assert args.reward_streams == (want[rewarded] if isinstance(rewarded, str) else rewarded)
     assert with_preset_defaults(args) == args
     # The rewards sum the plain δ (the paper's) where every stream is named.
-    assert streams.summed(args.reward_streams) == (None if rewarded == "all" else args.reward_streams)
+    losses = {name: torch.tensor([0.1 * k, 1e7 + k]) for k, name in enumerate(streams.STREAMS, start=1)}
+    assert torch.equal(streams.delta(losses, args.reward_streams), streams.delta(losses)) == (rewarded == "all")
     with pytest.raises(ValueError, match="unknown model preset"):
         with_preset_defaults(Args(preset="huge"))
 

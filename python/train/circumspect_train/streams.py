@@ -307,8 +307,9 @@ def stream_losses(out: HeadOutputs, lab: FrameLabels, screen_uv_visible_only: bo
 
 def delta(losses: dict[str, torch.Tensor], only: tuple[str, ...] | None = None) -> torch.Tensor:
     """δ [B]: the sum of the stream losses of each env (docs/spec.md); with ``only``, of those
-    streams alone (``circumspect-train --reward-streams``)."""
-    names = list(losses) if only is None else only
+    streams alone (``circumspect-train --reward-streams``). An ``only`` that names every stream
+    gives δ itself, summed in the same order (the paper's δ, bit for bit)."""
+    names = list(losses) if only is None or set(only) == set(losses) else only
     return torch.stack([losses[name] for name in names], dim=0).sum(dim=0)
 
 
@@ -319,12 +320,6 @@ def check_reward_streams(names: tuple[str, ...] | None) -> None:
     unknown = [n for n in names if n not in STREAMS]
     if not names or unknown or len(set(names)) != len(names):
         raise ValueError(f"reward_streams must name each of some of the streams {STREAMS} at most once, got {names}")
-
-
-def summed(names: tuple[str, ...] | None) -> tuple[str, ...] | None:
-    """``names`` as the rewards sum them: None (δ itself, the plain sum of every stream) where
-    they name all seven, else ``names``."""
-    return None if names is None or set(names) == set(STREAMS) else names
 
 
 PRESENCE_THRESHOLD = 0.2

@@ -297,7 +297,8 @@ def as_resumed(args: Args) -> Args:
     trained), so that ``--resume`` continues a run as it was, also one of earlier defaults.
     Unchanged without ``resume`` or a checkpoint."""
     path = Path(args.runs_dir) / run_name(args) / "checkpoint.pt"
-    if not args.resume or not path.is_file():
+    unset = args.direction_head is None or args.sweep_frames is None or args.reward_streams is None
+    if not args.resume or not unset or not path.is_file():  # nothing to take: do not load it
         return args
     payload = checkpoint.load(path)
     saved = payload["state"]["args"]
@@ -600,8 +601,7 @@ def _train(args: Args, ranks: Rank, device: torch.device, run_dir: Path) -> Path
         peek_at = peeked_frames(args, action_rng)
         episode = run_episode(
             net, model, envs, obs_labels, eps, action_rng, device, timer, pool, rig, peek_at,
-            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap, swept,
-            streams.summed(args.reward_streams),
+            args.screen_uv_visible_only, replay is not None, args.peek_bootstrap, swept, args.reward_streams,
         )  # fmt: skip
         losses = _losses(args, episode, w_exists, device)
         loss = losses.supervised + args.q_coef * losses.q
@@ -919,8 +919,7 @@ class Losses(NamedTuple):
 def _losses(args: Args, episode: Episode, w_exists: float, device: torch.device) -> Losses:
     """The supervised and the Q loss of ``episode`` (with graph)."""
     deltas = episode.deltas
-    reward_streams = streams.summed(args.reward_streams)
-    rewarded = deltas if reward_streams is None else streams.delta(episode.per_stream, reward_streams)
+    rewarded = deltas if args.reward_streams is None else streams.delta(episode.per_stream, args.reward_streams)
     returns = torch.as_tensor(rl.q_targets(rewarded.detach().T.cpu().numpy(), args.gamma), device=device)
     supervised = deltas.mean() + (w_exists - 1.0) * episode.per_stream["exists"].mean()
     if episode.dense is not None:
